@@ -16,11 +16,14 @@ __all__ = [
     "Beam",
     "BendingDoF",
     "Cable",
+    "Cavity",
     "Floor",
+    "Limb",
     "Material",
     "RigidBox",
     "RobotDesign",
     "Scene",
+    "SlabBody",
     "SurfaceMesh",
     "TaperedCylinderBody",
 ]
@@ -81,57 +84,89 @@ class BendingDoF:
 class Beam:
     """An inextensible Euler–Bernoulli beam of the proxy skeleton.
 
-    The beam starts at ``start`` (or at the tip of ``parent``) and runs along ``axis`` in
-    its rest configuration. Its bending stiffness is ``young · I`` with the second moment
-    of area of a circular section of radius ``section_radius`` (I = π r⁴ / 4).
+    A root beam starts at ``start``; a child beam starts at the tip of ``parent`` (or at
+    its start, with ``from_start``). It runs along ``axis`` in its rest configuration; a
+    child with no ``axis`` continues its parent's direction. The beam's local frame has
+    x along the axis and z as close to world +z as possible (y for a vertical beam).
+
+    The section is a circle of radius ``section_radius`` (I = π r⁴/4 about any axis) or a
+    rectangle ``section_size`` = (width along local y, height along local z), m, whose
+    second moments are h w³/12 for bending toward local y and w h³/12 toward local z.
 
     Attributes:
         name: unique name in the design.
         length: arc length L, m.
         n_segments: number of rigid segments the beam is discretized into.
-        section_radius: radius of the circular section used for the stiffness, m.
         young: effective Young's modulus of the beam, Pa.
         mass: total mass of the beam, kg, uniformly distributed.
-        radius_start, radius_end: outer radius of the body at both ends, m (collision).
+        radius_start, radius_end: collision radius of the capsules at both ends, m.
+        section_radius: radius of a circular section, m (or None).
+        section_size: (width, height) of a rectangular section, m (or None).
         dofs: the actuated bending directions (0, 1 or 2).
         damping_time: joint damping as a time constant τ = c / k, s (c damping, k stiffness).
-        parent: name of the beam whose tip this beam starts from, or None for a root beam.
+        parent: name of the beam this beam starts from, or None for a root beam.
+        from_start: start at the parent's start frame instead of its tip.
         start: rest position of a root beam's first frame, m.
-        axis: rest direction of a root beam (unit vector).
+        axis: rest direction (unit vector); None: +x for a root, the parent's for a child.
     """
 
     name: str
     length: float
     n_segments: int
-    section_radius: float
     young: float
     mass: float
     radius_start: float
     radius_end: float
+    section_radius: float | None = None
+    section_size: tuple[float, float] | None = None
     dofs: tuple[BendingDoF, ...] = ()
     damping_time: float = 0.05
     parent: str | None = None
+    from_start: bool = False
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    axis: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        for name in ("length", "section_radius", "young", "mass", "damping_time"):
+        for name in ("length", "young", "mass", "damping_time", "radius_start", "radius_end"):
             if not getattr(self, name) > 0:
                 raise ValueError(
                     f"beam {self.name!r}: {name} must be > 0, got {getattr(self, name)}"
                 )
         if self.n_segments < 1:
             raise ValueError(f"beam {self.name!r}: n_segments must be >= 1, got {self.n_segments}")
+        if (self.section_radius is None) == (self.section_size is None):
+            raise ValueError(
+                f"beam {self.name!r}: give exactly one of section_radius and section_size"
+            )
+        sizes = (self.section_radius,) if self.section_size is None else self.section_size
+        if not all(size > 0 for size in sizes):
+            raise ValueError(f"beam {self.name!r}: section dimensions must be > 0 m, got {sizes}")
+        if self.from_start and self.parent is None:
+            raise ValueError(f"beam {self.name!r}: from_start needs a parent")
 
     @property
-    def second_moment(self) -> float:
-        """Second moment of area I = π r⁴ / 4 of the section, m⁴."""
-        return np.pi * self.section_radius**4 / 4.0
+    def second_moments(self) -> tuple[float, float]:
+        """(I_y, I_z): second moments of area for bending toward local y and z, m⁴."""
+        if self.section_size is None:
+            i = np.pi * self.section_radius**4 / 4.0
+            return i, i
+        w, h = self.section_size
+        return h * w**3 / 12.0, w * h**3 / 12.0
+
+    @property
+    def bending_stiffnesses(self) -> tuple[float, float]:
+        """(E·I_y, E·I_z), N·m²."""
+        i_y, i_z = self.second_moments
+        return self.young * i_y, self.young * i_z
 
     @property
     def bending_stiffness(self) -> float:
-        """E·I, N·m²."""
-        return self.young * self.second_moment
+        """E·I of a circular section, N·m² (a rectangle has two: ``bending_stiffnesses``)."""
+        if self.section_size is not None:
+            raise ValueError(
+                f"beam {self.name!r} has a rectangular section: use bending_stiffnesses"
+            )
+        return self.bending_stiffnesses[0]
 
 
 @dataclass(frozen=True)
@@ -205,6 +240,132 @@ class TaperedCylinderBody:
 
 
 @dataclass(frozen=True)
+class Limb:
+    """A straight bar of a flat body: a rectangle in the x–y plane.
+
+    Attributes:
+        name: unique name in the body.
+        start, end: (x, y) of the bar's centreline ends, m.
+        width: full width across the centreline, m.
+    """
+
+    name: str
+    start: tuple[float, float]
+    end: tuple[float, float]
+    width: float
+
+    def local(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s, t) of points (..., 2): s the distance along the centreline from ``start``,
+        t the signed distance across it, m."""
+        start, end = np.asarray(self.start, dtype=float), np.asarray(self.end, dtype=float)
+        along = (end - start) / np.linalg.norm(end - start)
+        d = np.asarray(xy, dtype=float) - start
+        return d @ along, d @ np.array([-along[1], along[0]])
+
+    @property
+    def length(self) -> float:
+        """Centreline length, m."""
+        return float(np.linalg.norm(np.subtract(self.end, self.start)))
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """Whether points (..., 2) lie in the rectangle (boundary included)."""
+        s, t = self.local(xy)
+        eps = 1e-12
+        return (s >= -eps) & (s <= self.length + eps) & (np.abs(t) <= self.width / 2 + eps)
+
+
+@dataclass(frozen=True)
+class SlabBody:
+    """A flat body: the union of ``limbs`` extruded from z = 0 to ``thickness``, with a
+    stiff bottom layer z ∈ [0, ``bottom_thickness``] of ``bottom_material`` (the rest is
+    the design's ``material``). Pneumatic cavities are the design's ``cavities``.
+
+    Attributes:
+        limbs: the bars whose union is the footprint.
+        thickness: m.
+        bottom_thickness: m (< thickness).
+        bottom_material: the bottom layer's material.
+    """
+
+    limbs: tuple[Limb, ...]
+    thickness: float
+    bottom_thickness: float
+    bottom_material: Material
+
+    def __post_init__(self) -> None:
+        if not 0 < self.bottom_thickness < self.thickness:
+            raise ValueError(
+                f"bottom_thickness must be in (0, thickness = {self.thickness}) m, "
+                f"got {self.bottom_thickness}"
+            )
+
+    def limb(self, name: str) -> Limb:
+        """The limb called ``name``; raises KeyError listing the names there are."""
+        for limb in self.limbs:
+            if limb.name == name:
+                return limb
+        raise KeyError(f"no limb {name!r}; limbs: {[limb.name for limb in self.limbs]}")
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """Whether points (..., 2) lie in the footprint."""
+        return np.any([limb.contains(xy) for limb in self.limbs], axis=0)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) (x, y) corners of the footprint's bounding box, m."""
+        corners = []
+        for limb in self.limbs:
+            start, end = np.asarray(limb.start), np.asarray(limb.end)
+            along = (end - start) / limb.length
+            across = np.array([-along[1], along[0]]) * limb.width / 2
+            corners += [start + across, start - across, end + across, end - across]
+        return np.min(corners, axis=0), np.max(corners, axis=0)
+
+
+@dataclass(frozen=True)
+class Cavity:
+    """A closed pneumatic chamber: a box inside a limb of a :class:`SlabBody`.
+
+    In the limb's (s, t) coordinates the chamber spans s ∈ ``span`` (m from the limb's
+    start), |t| ≤ ``width``/2, and z ∈ ``height``. Actuation is its volume growth.
+
+    Attributes:
+        name: unique name.
+        limb: name of the limb it lies in.
+        span: (s0, s1) along the limb, m.
+        width: full width, m.
+        height: (z0, z1), m.
+        volume_max: largest volume growth, m³ (the range is [0, volume_max]).
+        rate: rate limit of the commanded volume growth, m³/s.
+    """
+
+    name: str
+    limb: str
+    span: tuple[float, float]
+    width: float
+    height: tuple[float, float]
+    volume_max: float
+    rate: float
+
+    @property
+    def volume(self) -> float:
+        """Rest volume of the box, m³."""
+        return (self.span[1] - self.span[0]) * self.width * (self.height[1] - self.height[0])
+
+    def contains(self, body: SlabBody, points: np.ndarray) -> np.ndarray:
+        """Whether points (..., 3) lie inside the chamber."""
+        points = np.asarray(points, dtype=float)
+        s, t = body.limb(self.limb).local(points[..., :2])
+        z = points[..., 2]
+        return (
+            (s >= self.span[0])
+            & (s <= self.span[1])
+            & (np.abs(t) <= self.width / 2)
+            & (z >= self.height[0])
+            & (z <= self.height[1])
+        )
+
+
+@dataclass(frozen=True)
 class RobotDesign:
     """Everything a backend needs to build one robot.
 
@@ -213,9 +374,13 @@ class RobotDesign:
         material: the body's material (FEM).
         mass: total mass of the body, kg.
         beams: the proxy skeleton, parents before children.
+        body: the FEM body's geometry (a TaperedCylinderBody or a SlabBody).
         cables: the FEM cable actuators.
+        cavities: the FEM pneumatic actuators (in a SlabBody).
         base: the prescribed base translation, or None.
         surface: the shared outer surface mesh.
+        floating: the root is a free body (a walking robot) instead of being clamped to
+            the world or the base; the proxy's first beam carries the free joint.
         friction: Coulomb friction coefficient of the body with objects and floor.
         n_state_points: number of skeleton state points, spread uniformly by rest arc
             length over the beams (``Simulation.skeleton_points``).
@@ -226,9 +391,11 @@ class RobotDesign:
     mass: float
     beams: tuple[Beam, ...]
     surface: SurfaceMesh
-    body: TaperedCylinderBody | None = None
+    body: TaperedCylinderBody | SlabBody | None = None
     cables: tuple[Cable, ...] = ()
+    cavities: tuple[Cavity, ...] = ()
     base: BaseSlide | None = None
+    floating: bool = False
     friction: float = 0.9
     n_state_points: int = 16
 
@@ -239,6 +406,16 @@ class RobotDesign:
         for beam in self.beams:
             if beam.parent is not None and beam.parent not in names[: names.index(beam.name)]:
                 raise ValueError(f"beam {beam.name!r}: parent {beam.parent!r} must come before it")
+        if self.floating and (
+            self.base is not None or sum(b.parent is None for b in self.beams) != 1
+        ):
+            raise ValueError("a floating design has one root beam and no base")
+        if self.cavities and not isinstance(self.body, SlabBody):
+            raise ValueError("cavities need a SlabBody")
+        for cavity in self.cavities:
+            self.body.limb(cavity.limb)
+        if not self.friction >= 0:
+            raise ValueError(f"friction must be >= 0, got {self.friction}")
 
     @property
     def bending_dofs(self) -> tuple[tuple[Beam, BendingDoF], ...]:

@@ -17,14 +17,19 @@ __all__ = ["Skeleton", "SkinnedProxy", "Skinning", "orthonormal_frame"]
 
 
 def orthonormal_frame(axis) -> np.ndarray:
-    """(3, 3) rotation with column 0 along ``axis`` and column 1 as close to +y as possible.
+    """(3, 3) rotation with column 0 along ``axis`` and column 2 as close to world +z as
+    possible (for a nearly vertical axis: column 1 as close to +y).
 
-    A beam along +x gets the identity.
+    A beam along +x gets the identity; a horizontal beam's local z is world up, so a flat
+    section's height is vertical whatever way the beam points.
     """
     x = np.asarray(axis, dtype=float)
     x = x / np.linalg.norm(x)
-    up = np.array([0.0, 1.0, 0.0]) if abs(x[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
-    y = up - (up @ x) * x
+    if abs(x[2]) < 0.9:
+        z = np.array([0.0, 0.0, 1.0]) - x[2] * x
+        z /= np.linalg.norm(z)
+        return np.column_stack([x, np.cross(z, x), z])
+    y = np.array([0.0, 1.0, 0.0]) - x[1] * x
     y /= np.linalg.norm(y)
     return np.column_stack([x, y, np.cross(x, y)])
 
@@ -33,9 +38,11 @@ def orthonormal_frame(axis) -> np.ndarray:
 class Skeleton:
     """The skeleton's frames at rest.
 
-    Frame 0 of a root beam is its start; each segment adds the frame at its end; a child
-    beam starts at its parent's tip frame (shared). Each segment is rigid and hangs from
-    its start frame.
+    Frame 0 of a root beam is its start; each segment adds the frame at its end. A child
+    beam that continues its parent's direction starts at the parent's tip (or start)
+    frame, shared; a child with its own ``axis`` gets a new start frame there, at the same
+    position, oriented along that axis. Each segment is rigid and hangs from its start
+    frame.
 
     Attributes:
         positions: (F, 3) rest frame origins, m.
@@ -56,14 +63,22 @@ class Skeleton:
         positions: list[np.ndarray] = []
         rotations: list[np.ndarray] = []
         segments, segment_beam, beam_frames = [], [], []
-        tips: dict[str, int] = {}
+        ends: dict[str, tuple[int, int]] = {}  # beam name -> (start frame, tip frame)
         for b, beam in enumerate(design.beams):
             if beam.parent is None:
                 start = len(positions)
                 positions.append(np.asarray(beam.start, dtype=float))
-                rotations.append(orthonormal_frame(beam.axis))
+                rotations.append(
+                    orthonormal_frame((1.0, 0.0, 0.0) if beam.axis is None else beam.axis)
+                )
             else:
-                start = tips[beam.parent]
+                start = ends[beam.parent][0 if beam.from_start else 1]
+                if beam.axis is not None and not np.allclose(
+                    orthonormal_frame(beam.axis), rotations[start]
+                ):
+                    positions.append(positions[start])
+                    rotations.append(orthonormal_frame(beam.axis))
+                    start = len(positions) - 1
             rotation = rotations[start]
             ds = beam.length / beam.n_segments
             frames = [start]
@@ -73,7 +88,7 @@ class Skeleton:
                 segments.append((frames[-1], len(positions) - 1))
                 segment_beam.append(b)
                 frames.append(len(positions) - 1)
-            tips[beam.name] = frames[-1]
+            ends[beam.name] = (frames[0], frames[-1])
             beam_frames.append(np.array(frames))
         return cls(
             positions=np.array(positions),
