@@ -23,11 +23,27 @@ from softproxy_bench import registry
 
 DTS = (0.01, 0.02, 0.03)
 # The paper's figures (2017 quad-core laptop), same layout.
-PAPER = {"Trunk-Proxy-v0": (0.62, 1.33, 1.96), "Trunk-FEM-v0": (0.22, 0.49, 0.72)}
+PAPER = {
+    "Trunk-Proxy-v0": (0.62, 1.33, 1.96),
+    "Trunk-FEM-v0": (0.22, 0.49, 0.72),
+    "Multigait-Proxy-v0": (0.57, 1.06, 1.51),
+    "Multigait-FEM-v0": (0.002, 0.004, 0.006),
+}
+# ROBOTS.md's gait as (centre, front, rear) group switches, one per env step.
+GAIT = (
+    (-1, -1, 1),
+    (1, -1, 1),
+    (1, -1, 1),
+    (1, 1, 1),
+    (1, 1, -1),
+    (-1, 1, -1),
+    (-1, -1, -1),
+)
 
 
 def scripted_action(robot: str, shape: tuple[int, ...], k: int) -> np.ndarray:
-    """Trunk: curl slowly toward the cube (+z) and keep pressing it; others: zero.
+    """Trunk: curl slowly toward the cube (+z) and keep pressing it; Multigait: walk the
+    gait; others: zero.
 
     On the proxy the +z pre-curvatures grow; on the FEM the +z cables (long 1, short 5)
     pull more and more while the others stay at zero stroke.
@@ -40,6 +56,8 @@ def scripted_action(robot: str, shape: tuple[int, ...], k: int) -> np.ndarray:
         action[:] = -1.0
         action[[1, 5]] = -1.0 + bend
         action[8] = 1.0
+    elif robot == "Multigait" and shape == (3,):
+        action[:] = GAIT[k % len(GAIT)]
     return action
 
 

@@ -28,11 +28,14 @@ class Task(abc.ABC):
         robot: robot name, used in the environment IDs ``{robot}-{Proxy|FEM}-v0``.
         control_dt: duration of one environment step, s.
         max_episode_steps: default episode length in environment steps.
+        random_start: whether ``reset`` draws the start (goal, object placement) from the
+            seed; a task without one always starts the same way.
     """
 
     robot: ClassVar[str]
     control_dt: ClassVar[float]
     max_episode_steps: ClassVar[int]
+    random_start: ClassVar[bool] = True
 
     design: RobotDesign
     scene: Scene

@@ -6,10 +6,11 @@ spine of 59 × 30 mm and four legs of 15 mm width splayed ±20° from the x axis
 toward +x; 6.3 mm thick; the footprint is 0.135 × 0.059 m. Each leg bar starts 3 mm inside
 the spine's end face so that the joint is solid. A 1 mm bottom layer is the stiff,
 nearly inextensible sheet (E = 5 MPa, ν = 0.49); the rest is the soft body (E = 70 kPa,
-ν = 0.05). The density, 2130 kg/m³, is what puts 35 g into this volume (silicone is
-≈ 1100): the reference's mass and dimensions are taken as given. Five box cavities (centre, one per leg) sit on the bottom layer under a
+ν = 0.05). Five box cavities (centre, one per leg) sit on the bottom layer under a
 1.5 mm roof; inflating one lengthens the roof over the inextensible bottom and so bends
-that limb downward. The density is set so that the solid (cavities excluded) weighs 35 g.
+that limb downward. The density is set so that the solid (cavities excluded) weighs 35 g:
+2130 kg/m³, twice silicone's, because the reference's mass and dimensions are taken as
+given.
 
 Proxy. The spine is two beams of 29.5 mm from the centre (the first carries the free
 joint of the floating robot, the other starts at its start frame); a passive connector
@@ -366,6 +367,7 @@ class WalkForward(Task):
     robot: ClassVar[str] = "Multigait"
     control_dt: ClassVar[float] = 0.6
     max_episode_steps: ClassVar[int] = 12
+    random_start: ClassVar[bool] = False
 
     def __init__(
         self,

@@ -57,10 +57,10 @@ def test_deterministic_under_seed(env_id, backend):
     np.testing.assert_array_equal(first, second)
 
 
-def test_randomized_starts(env_id, backend):
+def test_starts_follow_the_seed(env_id, backend):
     env = make(env_id, backend)
     starts = [env.reset(seed=seed)[0] for seed in range(4)]
-    assert len({s.tobytes() for s in starts}) == 4
+    assert len({s.tobytes() for s in starts}) == (4 if env.unwrapped.task.random_start else 1)
 
 
 def test_reward_terms_sum_to_reward(env_id, backend):

@@ -18,7 +18,8 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
 - The base slides along the design's axis, driven by a position servo plus a velocity
   feed-forward servo following the rate-limited ramp.
 - Self-collision of the chain is off (contype/conaffinity); capsules collide with the
-  floor and the objects, which are free bodies.
+  objects, which are free bodies; the floor meets a sphere at every frame (the capsules'
+  end caps, each once).
 """
 
 from __future__ import annotations
@@ -26,13 +27,15 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from softproxy_bench.design import RobotDesign, Scene
+from softproxy_bench.design import Beam, BendingDoF, RobotDesign, Scene
 from softproxy_bench.simulation import SimulationDiverged
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy
 
 __all__ = ["MujocoProxy", "build_spec"]
 
-_ROBOT_GROUP, _WORLD_GROUP = 2, 1  # collision bits: robot never collides with itself
+# Collision bits. The floor meets the objects and the robot's frame spheres; objects meet
+# everything but the spheres; the robot's capsules meet objects only: never each other.
+_FLOOR, _OBJECT, _CAPSULE, _SPHERE = 1, 2, 4, 8
 BASE_KP = 2000.0  # N/m, base position servo
 BASE_KV = 100.0  # N·s/m, base velocity servo (implicit, any value is stable)
 BASE_MASS = 0.01  # kg, the base plate
@@ -50,6 +53,56 @@ def _quat_z_to(normal) -> np.ndarray:
     quat = np.zeros(4)
     mujoco.mju_quatZ2Vec(quat, np.asarray(normal, dtype=float))
     return quat
+
+
+def _stiffness_about(beam: Beam, rotation: np.ndarray, axis: np.ndarray) -> float:
+    """E·I (N·m²) of ``beam`` (rest frame ``rotation``) for bending about world ``axis``:
+    about local z it bends toward y (E·I_y), about local y toward z (E·I_z)."""
+    ei_y, ei_z = beam.bending_stiffnesses
+    return ei_y * float(axis @ rotation[:, 2]) ** 2 + ei_z * float(axis @ rotation[:, 1]) ** 2
+
+
+def _gear(beam: Beam, dof: BendingDoF, rotation: np.ndarray) -> float:
+    """E·I (N·m²) of ``beam`` (rest frame ``rotation``) in the DoF's bending direction:
+    the motor's ctrl is then the curvature, 1/m."""
+    ei_y, ei_z = beam.bending_stiffnesses
+    toward = np.asarray(dof.toward, dtype=float)
+    return ei_y * float(toward @ rotation[:, 1]) ** 2 + ei_z * float(toward @ rotation[:, 2]) ** 2
+
+
+def _joints(beam, rotation, ds, shares, clamped=False, series=None):
+    """The two bending hinges at the start of one of ``beam``'s segments.
+
+    Each hinge's stiffness is the lumped E·I/ℓ (2·E·I/ℓ where the segment is clamped, the
+    series value of two half segments where ``series`` = (parent, ℓ_p, rotation) meets
+    it). Its rest angle is Σ κ·w·(n · a) over ``shares`` (owner, w m, owner's rest
+    frame): n = t × toward is the owner's bending axis and a the hinge's,
+    both in world; the tendon coefficient k·w·(n · a)/gear turns the motor's ctrl κ into
+    exactly that spring offset.
+
+    Returns:
+        [(name, local hinge axis, stiffness N·m/rad, [(owner, dof index, coef)])].
+    """
+    out = []
+    for name, local_axis, world_axis, ei in (
+        ("y", [0.0, 0.0, 1.0], rotation[:, 2], beam.bending_stiffnesses[0]),
+        ("z", [0.0, -1.0, 0.0], -rotation[:, 1], beam.bending_stiffnesses[1]),
+    ):
+        if series is not None:
+            parent, dsp, parent_rotation = series
+            eip = _stiffness_about(parent, parent_rotation, world_axis)
+            k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
+        else:
+            k = (2.0 if clamped else 1.0) * ei / ds
+        wraps = []
+        for owner, weight, owner_rotation in shares:
+            for d, dof in enumerate(owner.dofs):
+                n = np.cross(owner_rotation[:, 0], np.asarray(dof.toward, dtype=float))
+                coef = k * weight * float(n @ world_axis) / _gear(owner, dof, owner_rotation)
+                if abs(coef) > 1e-12:
+                    wraps.append((owner, d, coef))
+        out.append((name, local_axis, k, wraps))
+    return out
 
 
 def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
@@ -74,8 +127,11 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
                 0.005,
                 0.0001,
             ],
-            contype=_WORLD_GROUP,
-            conaffinity=_ROBOT_GROUP,
+            contype=_FLOOR,
+            conaffinity=_OBJECT | _SPHERE,
+            # A zero friction cone is degenerate for the solver (NaN accelerations with
+            # μ = 0): frictionless contacts are normal-only instead.
+            condim=3 if design.friction > 0 else 1,
         )
     for obj in scene.objects:
         body = world.add_body(name=obj.name, pos=obj.position)
@@ -86,8 +142,8 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
             size=np.asarray(obj.size) / 2,
             mass=obj.mass,
             friction=[obj.friction, 0.005, 0.0001],
-            contype=_WORLD_GROUP,
-            conaffinity=_WORLD_GROUP | _ROBOT_GROUP,
+            contype=_OBJECT,
+            conaffinity=_FLOOR | _OBJECT | _CAPSULE,
         )
 
     skeleton = Skeleton.from_design(design)
@@ -99,7 +155,10 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         root.explicitinertial = True
         root.add_joint(name="base", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=design.base.axis)
 
-    children = {beam.parent for beam in design.beams}
+    beams = {beam.name: beam for beam in design.beams}
+    index = {beam.name: b for b, beam in enumerate(design.beams)}
+    tip_children = {beam.parent for beam in design.beams if not beam.from_start}
+    first_body: dict[str, mujoco.MjsBody] = {}
     tip_body: dict[str, mujoco.MjsBody] = {}
     # Per bending DoF: list of (joint name, coefficient) for its tendon.
     tendons: list[list[tuple[str, float]]] = [[] for _ in design.bending_dofs]
@@ -111,44 +170,49 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         frames = skeleton.beam_frames[b]
         rotation = skeleton.rotations[frames[0]]
         ds = beam.length / beam.n_segments
-        ei = beam.bending_stiffness
         segment_mass = beam.mass / beam.n_segments
-        parent_beam = (
-            None
-            if beam.parent is None
-            else design.beams[[x.name for x in design.beams].index(beam.parent)]
-        )
+        parent = None if beam.parent is None else beams[beam.parent]
+        parent_rotation = None
+        if parent is not None:
+            parent_rotation = skeleton.rotations[skeleton.beam_frames[index[parent.name]][0]]
         for i in range(beam.n_segments):
-            if i == 0:
-                if parent_beam is None:
-                    parent_body = root
-                    pos = skeleton.positions[frames[0]] - (
-                        skeleton.positions[0] if design.base is not None else 0.0
-                    )
-                    quat = _quat_from_matrix(rotation)
-                else:
-                    parent_body = tip_body[parent_beam.name]
-                    pos = [parent_beam.length / parent_beam.n_segments, 0.0, 0.0]
-                    quat = [1.0, 0.0, 0.0, 0.0]
-            else:
-                pos, quat = [ds, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
-            body = parent_body.add_body(name=f"{beam.name}_{i}", pos=pos, quat=quat)
-
-            # Lumped bending stiffness of the joint at the segment's start, and the share
-            # of each beam's pre-curvature torque that acts on it.
+            joints: list[tuple[float, float, list]] | None = None
             if i > 0:
-                k, shares = ei / ds, [(beam, 1.0)]
-            elif parent_beam is None:
-                k, shares = 2.0 * ei / ds, [(beam, 1.0)]
+                parent_body, pos, quat = body, [ds, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
+                joints = _joints(beam, rotation, ds, [(beam, ds, rotation)])
+            elif parent is None:
+                pos = skeleton.positions[frames[0]] - (
+                    skeleton.positions[0] if design.base is not None else 0.0
+                )
+                parent_body, quat = root, _quat_from_matrix(rotation)
+                if not design.floating:
+                    joints = _joints(beam, rotation, ds, [(beam, ds / 2, rotation)], clamped=True)
             else:
-                dsp = parent_beam.length / parent_beam.n_segments
-                eip = parent_beam.bending_stiffness
-                k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
-                shares = [(parent_beam, k * dsp / (2 * eip)), (beam, k * ds / (2 * ei))]
-            for axis_name, hinge_axis, local_toward in (
-                ("y", [0.0, 0.0, 1.0], np.array([0.0, 1.0, 0.0])),
-                ("z", [0.0, -1.0, 0.0], np.array([0.0, 0.0, 1.0])),
-            ):
+                dsp = parent.length / parent.n_segments
+                if beam.from_start:
+                    parent_body, pos = first_body[parent.name], [0.0, 0.0, 0.0]
+                else:
+                    parent_body, pos = tip_body[parent.name], [dsp, 0.0, 0.0]
+                quat = _quat_from_matrix(parent_rotation.T @ rotation)
+                if abs(abs(parent_rotation[:, 0] @ rotation[:, 0]) - 1.0) < 1e-9:
+                    # In line with the parent: two half segments in series, and half of
+                    # each one's pre-curvature (the parent's counted backward from its
+                    # start when this beam leaves from there).
+                    sign = -1.0 if beam.from_start else 1.0
+                    shares = [(parent, sign * dsp / 2, parent_rotation), (beam, ds / 2, rotation)]
+                    joints = _joints(
+                        beam, rotation, ds, shares, series=(parent, dsp, parent_rotation)
+                    )
+                else:
+                    # A kink (a connector, a splayed leg): the parent is taken as rigid
+                    # where this beam leaves it, which is then clamped there.
+                    joints = _joints(beam, rotation, ds, [(beam, ds / 2, rotation)], clamped=True)
+            body = parent_body.add_body(name=f"{beam.name}_{i}", pos=pos, quat=quat)
+            if i == 0:
+                first_body[beam.name] = body
+                if parent is None and design.floating:
+                    body.add_freejoint(name=beam.name)
+            for axis_name, hinge_axis, k, wraps in joints or ():
                 joint_name = f"{beam.name}_{i}_{axis_name}"
                 joint = body.add_joint(
                     name=joint_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=hinge_axis
@@ -162,31 +226,41 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
                 # implicit step really has (scripted pusher at dt = 0.01 s: 7 % → 73 %
                 # success on 30 goals).
                 joint.armature = beam.damping_time * k * dt
-                for owner, share in shares:
-                    owner_rotation = skeleton.rotations[
-                        skeleton.beam_frames[design.beams.index(owner)][0]
-                    ]
-                    for d, dof in enumerate(owner.dofs):
-                        toward_local = owner_rotation.T @ np.asarray(dof.toward, dtype=float)
-                        coef = share * float(toward_local @ local_toward)
-                        if abs(coef) > 1e-12:
-                            tendons[dof_index[owner.name, d]].append((joint_name, coef))
+                for owner, d, coef in wraps:
+                    tendons[dof_index[owner.name, d]].append((joint_name, coef))
             radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
                 beam.n_segments
             )
             # The free tip's capsule stops at the body's end instead of overhanging it.
-            end = ds - radius if (beam.name not in children and i == beam.n_segments - 1) else ds
+            free_tip = beam.name not in tip_children and i == beam.n_segments - 1
+            end = max(ds - radius, ds / 2) if free_tip else ds
+            friction = dict(
+                friction=[design.friction, 0.005, 0.0001],
+                condim=3 if design.friction > 0 else 1,  # as the floor's
+            )
             body.add_geom(
                 name=f"{beam.name}_{i}",
                 type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                fromto=[0.0, 0.0, 0.0, max(end, ds / 2), 0.0, 0.0],
+                fromto=[0.0, 0.0, 0.0, end, 0.0, 0.0],
                 size=[radius, 0.0, 0.0],
                 mass=segment_mass,
-                friction=[design.friction, 0.005, 0.0001],
-                contype=_ROBOT_GROUP,
-                conaffinity=_WORLD_GROUP,
+                contype=_CAPSULE,
+                conaffinity=_OBJECT,
+                **friction,
             )
-            parent_body = body
+            # Against the plane a capsule touches with its end caps only: one massless
+            # sphere per frame gives the same contacts without the duplicate that two
+            # capsules meeting at a frame would make (half the contacts of the Multigait).
+            for centre in ([0.0, 0.0, 0.0], [end, 0.0, 0.0]) if free_tip else ([0.0, 0.0, 0.0],):
+                body.add_geom(
+                    type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                    pos=centre,
+                    size=[radius, 0.0, 0.0],
+                    density=0.0,
+                    contype=_SPHERE,
+                    conaffinity=_FLOOR,
+                    **friction,
+                )
         body.add_site(name=f"{beam.name}_tip", pos=[ds, 0.0, 0.0])
         tip_body[beam.name] = body
 
@@ -199,7 +273,9 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         actuator = spec.add_actuator(name=f"bend_{n}", target=f"bend_{n}")
         actuator.trntype = mujoco.mjtTrn.mjTRN_TENDON
         actuator.set_to_motor()
-        actuator.gear[0] = beam.bending_stiffness
+        actuator.gear[0] = _gear(
+            beam, dof, skeleton.rotations[skeleton.beam_frames[index[beam.name]][0]]
+        )
         actuator.ctrllimited = True
         actuator.ctrlrange = [-dof.curvature_max, dof.curvature_max]
     if design.base is not None:

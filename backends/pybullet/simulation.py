@@ -497,6 +497,15 @@ class PybulletProxy(SkinnedProxy):
 
     fidelity = "proxy"
 
+    @staticmethod
+    def supports(design: RobotDesign) -> bool:
+        """Clamped or base-driven skeletons of straight, circular-section beams (the
+        Trunk); floating, branched ones (the Multigait) are not built here yet."""
+        return not design.floating and all(
+            beam.section_size is None and beam.axis is None and not beam.from_start
+            for beam in design.beams
+        )
+
     def __init__(
         self,
         design: RobotDesign,
