@@ -132,6 +132,33 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from softproxy_bench import calibration
+
+    tasks = {name: plugin for name, plugin in registry.tasks().items()}
+    by_robot = {plugin.loaded.robot.lower(): name for name, plugin in tasks.items()}
+    name = by_robot.get(args.robot.lower(), args.robot.lower())
+    task = registry.load_task(name)()
+    fem_options = {"resolution": args.fem_resolution} if args.fem_resolution else {}
+    print(f"FEM reference of {task.robot} (computed once, then cached) ...", flush=True)
+    reference = calibration.fem_reference(task, args.dt, fem_options)
+    result = calibration.calibrate(
+        task,
+        args.backend,
+        trials=args.trials,
+        seed=args.seed,
+        dt=args.dt,
+        reference=reference,
+        sampler=args.sampler,
+        progress=not args.no_progress,
+    )
+    path = calibration.write(result, task, args.out)
+    print(result.report())
+    print(f"parameters {path}")
+    print(f"plot       {path.with_suffix('.png')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softproxy",
@@ -174,6 +201,21 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--episodes", type=int, default=50)
     evaluate.add_argument("--seed", type=int, default=0, help="episodes use seed … seed+N-1")
     evaluate.set_defaults(func=_cmd_evaluate)
+    calibrate = commands.add_parser(
+        "calibrate", help="fit a proxy's parameters to the FEM (optuna); write tasks/params/"
+    )
+    calibrate.add_argument("robot", help="robot or task name, e.g. Trunk or multigait")
+    calibrate.add_argument("--backend", default="mujoco", help="proxy backend (default mujoco)")
+    calibrate.add_argument("--trials", type=int, default=100)
+    calibrate.add_argument("--seed", type=int, default=0)
+    calibrate.add_argument("--dt", type=float, default=0.01, help="time step of both models, s")
+    calibrate.add_argument("--sampler", choices=("gp", "tpe"), default="gp")
+    calibrate.add_argument("--fem-resolution", type=int, default=None, help="FEM mesh resolution")
+    calibrate.add_argument(
+        "--out", default=None, help="output folder (default: the task's shipped params/)"
+    )
+    calibrate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    calibrate.set_defaults(func=_cmd_calibrate)
     return parser
 
 

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from pathlib import Path
+from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
 
 from softproxy_bench import registry
+from softproxy_bench.params import apply_params, load_params_file, nominal_params, perturb
 from softproxy_bench.simulation import Fidelity, Simulation, SimulationDiverged
 from softproxy_bench.task import Task
 
@@ -30,6 +32,18 @@ class SoftRobotEnv(gym.Env):
             ``round(control_dt / dt)`` simulation steps.
         backend_options: keywords for the backend's constructor (e.g. a FEM mesh
             ``resolution``).
+        command: ``"actuation"`` (default) or ``"configuration"``. A proxy's actions are
+            configuration either way; a FEM env with ``"configuration"`` takes the proxy's
+            action layout and realizes it open-loop with its actuators
+            (``task.configuration_command``), so one action sequence drives both.
+        params: proxy parameters (:mod:`~softproxy_bench.params`). None: the task's
+            calibrated set for this backend where one is shipped, else the design's own;
+            ``"nominal"``: the design's own; a path: a calibration record (JSON); a dict:
+            entries set over the default set.
+        param_noise: a degraded proxy: each parameter × (1 + level·U(−1, 1)), level in
+            [0, 1), drawn once from ``noise_seed``. ``info["params"]`` at reset holds the
+            parameters in use.
+        noise_seed: seed of that draw.
         **task_kwargs: passed to the task constructor.
 
     Actions outside [-1, 1] are clipped; a NaN/inf action or one of the wrong shape raises
@@ -51,6 +65,10 @@ class SoftRobotEnv(gym.Env):
         backend: str | None = None,
         dt: float = 0.01,
         backend_options: dict[str, Any] | None = None,
+        command: Literal["actuation", "configuration"] = "actuation",
+        params: dict[str, float] | str | Path | None = None,
+        param_noise: float = 0.0,
+        noise_seed: int | None = None,
         **task_kwargs: Any,
     ) -> None:
         if fidelity not in ("proxy", "fem"):
@@ -64,10 +82,19 @@ class SoftRobotEnv(gym.Env):
             raise ValueError(
                 f"dt must be > 0 s and divide the env step {task.control_dt} s, got {dt}"
             )
+        if command not in ("actuation", "configuration"):
+            raise ValueError(f"command must be 'actuation' or 'configuration', got {command!r}")
         self.task = task
         self.fidelity: Fidelity = fidelity
+        self.command_mode = command
         self.backend_name = registry.DEFAULT_BACKENDS[fidelity] if backend is None else backend
         backend_cls = registry.load_backend(self.backend_name, fidelity)
+        self.params: dict[str, float] | None = None
+        if fidelity == "proxy":
+            self.params = self._proxy_params(params, param_noise, noise_seed)
+            task.design = apply_params(task.design, self.params)
+        elif params is not None or param_noise:
+            raise ValueError("params and param_noise apply to proxy environments only")
         if not registry.supports(backend_cls, task.design):
             raise ValueError(
                 f"backend {self.backend_name!r} cannot build the {task.design.name} design; "
@@ -77,9 +104,35 @@ class SoftRobotEnv(gym.Env):
             task.design, task.scene, dt, **(backend_options or {})
         )
         self.substeps = substeps
-        self.action_space = task.action_space(fidelity)
+        configuration = command == "configuration" and fidelity == "fem"
+        self._command = (
+            task.configuration_command
+            if configuration
+            else (lambda action: task.command(action, fidelity))
+        )
+        self.action_space = task.action_space("proxy" if configuration else fidelity)
         self.observation_space = task.observation_space()
         self._last_obs: np.ndarray | None = None
+
+    def _proxy_params(
+        self, params: dict[str, float] | str | Path | None, level: float, seed: int | None
+    ) -> dict[str, float]:
+        """The parameter set in use: default, overrides, then the noise draw."""
+        chosen = nominal_params(self.task.design)
+        shipped = self.task.params_file(self.backend_name)
+        if params is None and shipped.is_file():
+            chosen.update(load_params_file(shipped)["params"])
+        elif isinstance(params, dict):
+            if shipped.is_file():
+                chosen.update(load_params_file(shipped)["params"])
+            chosen.update(params)
+        elif isinstance(params, (str, Path)) and params != "nominal":
+            chosen.update(load_params_file(params)["params"])
+        elif params is not None and params != "nominal":
+            raise TypeError(f"params must be None, 'nominal', a path or a dict, got {params!r}")
+        if level:
+            chosen = perturb(chosen, level, np.random.default_rng(seed))
+        return chosen
 
     def _validate(self, action: Any) -> np.ndarray:
         action = np.asarray(action, dtype=np.float64)
@@ -107,13 +160,16 @@ class SoftRobotEnv(gym.Env):
         self.task.reset(self.simulation, self.np_random)
         obs = self.task.observation(self.simulation)
         self._last_obs = obs
-        return obs, self._info()
+        info = self._info()
+        if self.params is not None:
+            info["params"] = dict(self.params)
+        return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._last_obs is None:
             raise RuntimeError("call reset() before step()")
         action = self._validate(action)
-        self.simulation.actuate(self.task.command(action, self.fidelity))
+        self.simulation.actuate(self._command(action))
         try:
             self.simulation.step(self.substeps)
             obs = self.task.observation(self.simulation)

@@ -7,6 +7,8 @@ through its named accessors (``skeleton_points()``, ``object_pose("cube")``).
 from __future__ import annotations
 
 import abc
+import inspect
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -30,12 +32,17 @@ class Task(abc.ABC):
         max_episode_steps: default episode length in environment steps.
         random_start: whether ``reset`` draws the start (goal, object placement) from the
             seed; a task without one always starts the same way.
+        characteristic_length: the robot's size that errors are quoted against, m.
+        calibration_groups: the proxy parameters calibration fits, as named groups of
+            :mod:`~softproxy_bench.params` name patterns (fnmatch) scaled together.
     """
 
     robot: ClassVar[str]
     control_dt: ClassVar[float]
     max_episode_steps: ClassVar[int]
     random_start: ClassVar[bool] = True
+    characteristic_length: ClassVar[float]
+    calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {}
 
     design: RobotDesign
     scene: Scene
@@ -67,6 +74,21 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def success(self, sim: Simulation) -> bool:
         """Whether the objective is met (terminates the episode)."""
+
+    def configuration_command(self, action: np.ndarray) -> np.ndarray:
+        """The FEM actuation (SI) that realizes a proxy-layout action open-loop: the
+        shared configuration command, so one action sequence drives both models."""
+        raise NotImplementedError(f"{type(self).__name__} has no configuration command")
+
+    def calibration_actions(self) -> np.ndarray:
+        """(T, A) proxy-layout actions, one per env step, of extreme and resting
+        configurations that calibration drives both models through."""
+        raise NotImplementedError(f"{type(self).__name__} has no calibration trajectory")
+
+    def params_file(self, backend: str) -> Path:
+        """Where this task's calibrated parameters for a proxy backend are shipped:
+        ``params/{robot}-{backend}.json`` beside the task's module."""
+        return Path(inspect.getfile(type(self))).parent / "params" / f"{self.robot}-{backend}.json"
 
     def goal_position(self) -> np.ndarray | None:
         """The goal as a point (3,) m for visualization, or None if the task has none."""

@@ -368,6 +368,17 @@ class WalkForward(Task):
     control_dt: ClassVar[float] = 0.6
     max_episode_steps: ClassVar[int] = 12
     random_start: ClassVar[bool] = False
+    characteristic_length: ClassVar[float] = 0.136  # m, the length along x
+    calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "spine_young": ("spine_*.young", "connector_*.young"),
+        "leg_young": ("leg_*.young",),
+        "centre_kappa": ("spine_*.curvature_max",),
+        "leg_kappa": ("leg_*.curvature_max",),
+        "damping": ("*.damping_time",),
+        "spine_mass": ("spine_*.mass", "connector_*.mass"),
+        "leg_mass": ("leg_*.mass",),
+        "friction": ("friction",),
+    }
 
     def __init__(
         self,
@@ -380,11 +391,8 @@ class WalkForward(Task):
         self.scene = multigait_scene()
         self.all_or_nothing = all_or_nothing
         self.symmetric = symmetric
-        kappa = {name: CURVATURE_MAX["centre" if name == "centre" else "leg"] for name in CAVITIES}
         # Proxy DoFs in design order: both spine halves follow the centre cavity.
-        dof_cavity = ["centre", "centre", *LEGS]
-        self._kappa_max = np.array([kappa[c] for c in dof_cavity])
-        self._dof_cavity = np.array([CAVITIES.index(c) for c in dof_cavity])
+        self._dof_cavity = np.array([CAVITIES.index(c) for c in ("centre", "centre", *LEGS)])
         self._volume_max = np.array([c.volume_max for c in self.design.cavities])
         # Cavity -> index of the action entry that drives it.
         groups = list(GROUPS) if symmetric else list(CAVITIES)
@@ -412,8 +420,23 @@ class WalkForward(Task):
     def command(self, action: np.ndarray, fidelity: Fidelity) -> np.ndarray:
         levels = self.levels(action)
         if fidelity == "proxy":
-            return levels[self._dof_cavity] * self._kappa_max
+            kappa_max = np.array([dof.curvature_max for _, dof in self.design.bending_dofs])
+            return levels[self._dof_cavity] * kappa_max
         return levels * self._volume_max
+
+    def configuration_command(self, action: np.ndarray) -> np.ndarray:
+        """The same groups' cavity volumes: the FEM's actuation already is configuration."""
+        return self.command(action, "fem")
+
+    def calibration_actions(self) -> np.ndarray:
+        """Rest, each group alone, pairs, all on, and back to rest: two env steps each
+        (the first reaches the target in 0.3 s, the second holds it)."""
+        n = 3 if self.symmetric else len(CAVITIES)
+        on = np.eye(n) * 2.0 - 1.0
+        poses = [-np.ones(n), *on]
+        poses += [np.maximum(on[i], on[j]) for i in range(n) for j in range(i + 1, n)]
+        poses += [np.ones(n), -np.ones(n)]
+        return np.repeat(np.array(poses), 2, axis=0)
 
     # Episode -----------------------------------------------------------------------------
     def _track(self, sim: Simulation) -> None:

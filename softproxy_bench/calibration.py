@@ -1,0 +1,351 @@
+"""Calibration of a proxy against the FEM by Bayesian optimization (optuna).
+
+The method of the paper, step 1. Both models are driven open-loop through the task's
+calibration trajectory (``task.calibration_actions()``: extreme and resting
+configurations) in the robot's scene without its objects: the proxy by its configuration
+command, the FEM by the shared configuration command (``task.configuration_command``).
+Twice per env step both are snapshotted: the shared surface mesh and the skeleton state
+points. The error of a snapshot is the mean distance between corresponding surface
+vertices, m. Every 5th snapshot (0, 5, 10, …) is for optimization; the others validate.
+
+The search space is one multiplicative scale per parameter group of the task
+(``task.calibration_groups``: stiffness per section, curvature limits, damping, masses,
+friction), log-uniform in ``SCALE_RANGE`` around the design's physically derived values.
+Optuna's Gaussian-process sampler (or TPE) minimizes the mean optimization error; the FEM
+reference is computed once and cached on disk (``SOFTPROXY_CACHE``, default
+``~/.cache/softproxy_bench``), keyed by everything that determines it.
+"""
+
+from __future__ import annotations
+
+import datetime
+import fnmatch
+import hashlib
+import os
+import pickle
+import time
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from softproxy_bench import registry
+from softproxy_bench.params import apply_params, nominal_params, save_params_file
+from softproxy_bench.simulation import Simulation, SimulationDiverged
+from softproxy_bench.task import Task
+
+__all__ = [
+    "SCALE_RANGE",
+    "CalibrationResult",
+    "Trajectory",
+    "calibrate",
+    "fem_reference",
+    "group_params",
+    "record",
+    "snapshot_errors",
+    "split",
+]
+
+# Search range of each group's scale (low, high); log-uniform.
+SCALE_RANGE: dict[str, tuple[float, float]] = {
+    "young": (0.2, 5.0),
+    "kappa": (0.5, 2.0),
+    "damping": (0.3, 3.0),
+    "mass": (0.5, 2.0),
+    "friction": (0.5, 1.5),
+}
+DIVERGED_ERROR = 1.0  # m: the error of a trial whose simulation diverged
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Snapshots of one model after each env step of a trajectory.
+
+    Attributes:
+        times: (K,) simulated times, s.
+        surface: (K, M, 3) shared surface vertices, m.
+        skeleton: (K, N, 3) skeleton state points, m.
+    """
+
+    times: np.ndarray
+    surface: np.ndarray
+    skeleton: np.ndarray
+
+
+SNAPSHOTS_PER_STEP = 2
+
+
+def record(sim: Simulation, commands: np.ndarray, substeps: int) -> Trajectory:
+    """Reset ``sim``, then per command: actuate and step ``substeps``, snapshotting
+    ``SNAPSHOTS_PER_STEP`` times evenly (the last at the end of the env step)."""
+    sim.reset()
+    times, surface, skeleton = [], [], []
+    cuts = np.linspace(0, substeps, SNAPSHOTS_PER_STEP + 1).round().astype(int)
+    for command in commands:
+        sim.actuate(command)
+        for n in np.diff(cuts):
+            sim.step(int(n))
+            times.append(sim.time)
+            surface.append(sim.surface_vertices())
+            skeleton.append(sim.skeleton_points())
+    return Trajectory(np.array(times), np.array(surface), np.array(skeleton))
+
+
+def _scene(task: Task):
+    """The task's scene without its objects: the robot alone is calibrated."""
+    return replace(task.scene, objects=())
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("SOFTPROXY_CACHE", Path.home() / ".cache" / "softproxy_bench"))
+
+
+def fem_reference(
+    task: Task, dt: float = 0.01, fem_options: dict[str, Any] | None = None, cache: bool = True
+) -> Trajectory:
+    """The FEM's trajectory under the calibration actions, cached on disk."""
+    fem_options = dict(fem_options or {})
+    actions = np.asarray(task.calibration_actions(), dtype=float)
+    commands = np.array([task.configuration_command(a) for a in actions])
+    key = hashlib.sha256(
+        pickle.dumps((task.design, _scene(task), dt, sorted(fem_options.items()), commands))
+    ).hexdigest()[:20]
+    path = _cache_dir() / "fem" / f"{task.robot}-{key}.npz"
+    if cache and path.is_file():
+        data = np.load(path)
+        return Trajectory(data["times"], data["surface"], data["skeleton"])
+    fem = registry.load_backend("fem", "fem")(task.design, _scene(task), dt, **fem_options)
+    trajectory = record(fem, commands, round(task.control_dt / dt))
+    fem.close()
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **trajectory.__dict__)
+    return trajectory
+
+
+def split(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(optimization, validation) snapshot indices: every 5th, and the rest."""
+    index = np.arange(n)
+    return index[::5], np.setdiff1d(index, index[::5])
+
+
+def snapshot_errors(proxy: Trajectory, reference: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Per snapshot: mean surface-vertex distance and mean skeleton-point distance, m."""
+    surface = np.linalg.norm(proxy.surface - reference.surface, axis=2).mean(axis=1)
+    skeleton = np.linalg.norm(proxy.skeleton - reference.skeleton, axis=2).mean(axis=1)
+    return surface, skeleton
+
+
+def group_params(
+    nominal: dict[str, float], groups: dict[str, tuple[str, ...]], scales: dict[str, float]
+) -> dict[str, float]:
+    """The nominal parameters with each group's names (fnmatch patterns) × its scale."""
+    params = dict(nominal)
+    for group, patterns in groups.items():
+        names = [n for n in nominal if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
+        if not names:
+            raise ValueError(f"calibration group {group!r} matches no parameter: {patterns}")
+        for name in names:
+            params[name] = nominal[name] * scales.get(group, 1.0)
+    return params
+
+
+def _scale_range(group: str) -> tuple[float, float]:
+    for kind, bounds in SCALE_RANGE.items():
+        if kind in group:
+            return bounds
+    raise ValueError(f"group {group!r} names no kind of {sorted(SCALE_RANGE)}")
+
+
+@dataclass
+class CalibrationResult:
+    """What a calibration found and how well it fits.
+
+    Errors are mean surface-vertex distances, m; ``*_percent`` in % of the task's
+    characteristic length.
+    """
+
+    robot: str
+    backend: str
+    params: dict[str, float]
+    scales: dict[str, float]
+    loss: float
+    optimization_error: float
+    validation_error: float
+    skeleton_validation_error: float
+    characteristic_length: float
+    trials: int
+    seed: int
+    sampler: str
+    wall_time: float
+    snapshot_errors: list[float] = field(default_factory=list)
+    nominal_validation_error: float = float("nan")
+    date: str = ""
+
+    def percent(self, error: float) -> float:
+        return 100.0 * error / self.characteristic_length
+
+    def record(self) -> dict[str, Any]:
+        """The JSON record shipped in ``tasks/params/``."""
+        return {
+            **{k: v for k, v in self.__dict__.items()},
+            "optimization_error_percent": self.percent(self.optimization_error),
+            "validation_error_percent": self.percent(self.validation_error),
+        }
+
+    def report(self) -> str:
+        """A markdown table of the fit."""
+        mm = 1000.0
+        rows = [
+            ("optimization (every 5th snapshot)", self.optimization_error),
+            ("validation (the others)", self.validation_error),
+            ("validation, skeleton points", self.skeleton_validation_error),
+            ("validation, uncalibrated design", self.nominal_validation_error),
+        ]
+        lines = [
+            f"Calibration of the {self.robot} proxy on {self.backend}: {self.trials} trials "
+            f"({self.sampler}, seed {self.seed}), {self.wall_time:.0f} s",
+            "",
+            "| snapshots | mean error (mm) | % of length |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {name} | {mm * e:.2f} | {self.percent(e):.2f} |" for name, e in rows]
+        return "\n".join(lines)
+
+    def plot(self, path: str | Path) -> Path:
+        """PNG of the error per snapshot, optimization and validation marked."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        errors = 1000.0 * np.asarray(self.snapshot_errors)
+        opt, val = split(len(errors))
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        ax.plot(errors, color="0.7", lw=1)
+        ax.plot(opt, errors[opt], "o", label="optimization")
+        ax.plot(val, errors[val], ".", label="validation")
+        ax.set_xlabel(f"snapshot ({SNAPSHOTS_PER_STEP} per env step)")
+        ax.set_ylabel("mean surface error (mm)")
+        ax.set_title(f"{self.robot} proxy on {self.backend} vs FEM")
+        ax.legend()
+        fig.tight_layout()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return path
+
+
+def calibrate(
+    task: Task,
+    backend: str = "mujoco",
+    trials: int = 100,
+    seed: int = 0,
+    dt: float = 0.01,
+    reference: Trajectory | None = None,
+    fem_options: dict[str, Any] | None = None,
+    sampler: str = "gp",
+    groups: dict[str, tuple[str, ...]] | None = None,
+    backend_options: dict[str, Any] | None = None,
+    progress: bool = False,
+) -> CalibrationResult:
+    """Fit the proxy's parameter groups so that it moves like the reference (the FEM).
+
+    Args:
+        task: the task (its nominal design is the starting point).
+        backend: proxy backend name.
+        trials: optuna trials.
+        seed: sampler seed.
+        dt: simulation step of both models, s.
+        reference: the trajectory to fit; None computes (or loads) the FEM's.
+        fem_options: FEM backend keywords for the reference (e.g. ``resolution``).
+        sampler: ``"gp"`` (Gaussian process) or ``"tpe"``.
+        groups: parameter groups to fit; None takes ``task.calibration_groups``.
+        backend_options: proxy backend keywords.
+        progress: show optuna's progress bar.
+    """
+    import optuna
+
+    start = time.perf_counter()
+    groups = dict(task.calibration_groups if groups is None else groups)
+    if reference is None:
+        reference = fem_reference(task, dt, fem_options)
+    actions = np.asarray(task.calibration_actions(), dtype=float)
+    commands = np.array([task.command(a, "proxy") for a in actions])
+    substeps = round(task.control_dt / dt)
+    backend_cls = registry.load_backend(backend, "proxy")
+    nominal = nominal_params(task.design)
+    opt, val = split(len(reference.times))
+
+    def errors(params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        design = apply_params(task.design, params)
+        sim = backend_cls(design, _scene(task), dt, **(backend_options or {}))
+        try:
+            return snapshot_errors(record(sim, commands, substeps), reference)
+        except SimulationDiverged:
+            return np.full(len(commands), DIVERGED_ERROR), np.full(len(commands), DIVERGED_ERROR)
+        finally:
+            sim.close()
+
+    def objective(trial: optuna.Trial) -> float:
+        scales = {g: trial.suggest_float(g, *_scale_range(g), log=True) for g in groups}
+        surface, _ = errors(group_params(nominal, groups, scales))
+        return float(surface[opt].mean())
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    if sampler == "gp":
+        try:
+            import torch  # noqa: F401  (optuna's GP sampler is built on it)
+        except ImportError as err:
+            raise ImportError(
+                "the 'gp' sampler needs torch (pip install 'softproxy-bench[agents]'); "
+                "or use sampler='tpe'"
+            ) from err
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    chosen = {
+        "gp": lambda: optuna.samplers.GPSampler(seed=seed),
+        "tpe": lambda: optuna.samplers.TPESampler(seed=seed, multivariate=True),
+    }
+    if sampler not in chosen:
+        raise ValueError(f"sampler must be one of {sorted(chosen)}, got {sampler!r}")
+    study = optuna.create_study(direction="minimize", sampler=chosen[sampler]())
+    study.enqueue_trial({g: 1.0 for g in groups})  # the physically derived start
+    study.optimize(objective, n_trials=trials, show_progress_bar=progress)
+    scales = dict(study.best_params)
+    params = group_params(nominal, groups, scales)
+    surface, skeleton = errors(params)
+    nominal_surface, _ = errors(nominal)
+    return CalibrationResult(
+        robot=task.robot,
+        backend=backend,
+        params=params,
+        scales=scales,
+        loss=float(study.best_value),
+        optimization_error=float(surface[opt].mean()),
+        validation_error=float(surface[val].mean()),
+        skeleton_validation_error=float(skeleton[val].mean()),
+        characteristic_length=float(task.characteristic_length),
+        trials=trials,
+        seed=seed,
+        sampler=sampler,
+        wall_time=time.perf_counter() - start,
+        snapshot_errors=[float(e) for e in surface],
+        nominal_validation_error=float(nominal_surface[val].mean()),
+        date=datetime.date.today().isoformat(),
+    )
+
+
+def write(result: CalibrationResult, task: Task, out: str | Path | None = None) -> Path:
+    """Save the record where the task ships its parameters (or under ``out``), with the
+    error plot beside it; returns the JSON path."""
+    path = (
+        task.params_file(result.backend)
+        if out is None
+        else Path(out) / (f"{result.robot}-{result.backend}.json")
+    )
+    save_params_file(path, result.record())
+    result.plot(path.with_suffix(".png"))
+    return path
