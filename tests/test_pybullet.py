@@ -12,6 +12,7 @@ import pytest
 from analytical import ARC_CASES, arc
 from softproxy_bench.backends.mujoco import MujocoProxy
 from softproxy_bench.backends.pybullet import PybulletParams, PybulletProxy
+from softproxy_bench.tasks.multigait import multigait_design
 from softproxy_bench.tasks.trunk import LENGTH, trunk_design, trunk_scene
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
@@ -239,3 +240,80 @@ def test_create_close_cycles_leak_no_clients():
         PybulletProxy(design, scene)  # dropped unclosed
     sim = PybulletProxy(design, scene)
     assert max(sim._client, sim._shadow) <= 1
+
+
+# The Multigait: floating, branched, rectangular sections. Built and exact without contact;
+# not offered on the floor yet (PybulletProxy.supports, the module docstring).
+def test_multigait_is_built_but_not_offered():
+    design = multigait_design()
+    assert not PybulletProxy.supports(design) and PybulletProxy.supports(trunk_design())
+    sim = PybulletProxy(design, WEIGHTLESS)
+    positions, rotations = sim.frames()
+    np.testing.assert_allclose(positions, sim._skeleton.positions, atol=1e-8)
+    np.testing.assert_allclose(rotations, sim._skeleton.rotations, atol=1e-6)
+    assert len(sim._joints) == 2 * 25 and sim._nb == 6  # the first segment is the free base
+    sim.close()
+
+
+def _settle_multigait(command):
+    sim = PybulletProxy(multigait_design(), WEIGHTLESS, dt=0.01)
+    settle(sim, command)
+    return sim, sim.frames()
+
+
+def test_multigait_spine_arches_into_one_arc():
+    """Free-floating and weightless, the centre pre-curvature bends both spine halves into
+    one arc of curvature κ through the centre (within 1 % of a half's length; measured
+    0.12 %, the chord error) and the frames agree with MuJoCo's to 1e-4 m (measured
+    5e-5 m: the free body's drift while it bends differs between the integrators)."""
+    kappa = 20.0
+    command = [kappa, kappa, 0, 0, 0, 0]
+    sim, (positions, rotations) = _settle_multigait(command)
+    design, skeleton = sim.design, sim._skeleton
+    centre = positions[skeleton.beam_frames[0][0]]
+    ds = design.beams[0].length / design.beams[0].n_segments
+    tilt = rotations[skeleton.beam_frames[0][0]]
+    tangent = np.cos(kappa * ds / 2) * tilt[:, 0] + np.sin(kappa * ds / 2) * tilt[:, 2]
+    down = -tilt[:, 2] - (-tilt[:, 2] @ tangent) * tangent
+    down /= np.linalg.norm(down)
+    for b, direction in ((0, tangent), (1, -tangent)):
+        beam = design.beams[b]
+        s = np.linspace(0.0, beam.length, beam.n_segments + 1)
+        expected, _ = arc(centre, direction, down, kappa, s)
+        error = np.linalg.norm(positions[skeleton.beam_frames[b]] - expected, axis=1)
+        assert error.max() < 0.01 * beam.length, f"{beam.name}: {error.max():.2e} m"
+    mujoco = MujocoProxy(design, WEIGHTLESS)
+    settle(mujoco, command)
+    np.testing.assert_allclose(positions, mujoco.frames()[0], atol=1e-4)
+    sim.close()
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_multigait_leg_curls_down_into_an_arc(leg):
+    """A leg's pre-curvature curls it toward −z from its root, on the discrete circle of
+    its rigid segments to 1e-6 m, within 1 % of its length of the exact arc (measured
+    0.5 %, the chord error (κℓ)²/24); the spine stays straight."""
+    kappa = 40.0
+    command = np.zeros(6)
+    command[2 + leg] = kappa
+    sim, (positions, rotations) = _settle_multigait(command)
+    skeleton, design = sim._skeleton, sim.design
+    b_leg = 3 + 2 * leg
+    conn_tip = skeleton.beam_frames[b_leg - 1][-1]
+    leg_frames = skeleton.beam_frames[b_leg]
+    relative = skeleton.rotations[conn_tip].T @ skeleton.rotations[leg_frames[0]]
+    frame = rotations[conn_tip] @ relative
+    beam = design.beams[b_leg]
+    s = np.linspace(0.0, beam.length, beam.n_segments + 1)
+    ds = s[1]
+    k_discrete = 2 * np.sin(kappa * ds / 2) / ds
+    discrete, _ = arc(
+        positions[conn_tip], frame[:, 0], -frame[:, 2], k_discrete, s * kappa / k_discrete
+    )
+    np.testing.assert_allclose(positions[leg_frames], discrete, atol=1e-6)
+    exact, _ = arc(positions[conn_tip], frame[:, 0], -frame[:, 2], kappa, s)
+    error = np.linalg.norm(positions[leg_frames] - exact, axis=1)
+    assert error.max() < 0.01 * beam.length, f"{beam.name}: {error.max():.2e} m"
+    spine = positions[np.concatenate([skeleton.beam_frames[0], skeleton.beam_frames[1]])]
+    assert np.linalg.svd(spine - spine.mean(axis=0), compute_uv=False)[1] < 1e-5
+    sim.close()

@@ -6,12 +6,21 @@ clients, so two proxies in one process never share state):
 - The skeleton of the MuJoCo proxy: each beam a chain of ``n_segments`` capsules; a
   segment hangs from its start frame by two revolute joints, local z (bending toward
   +y) then local −y (toward +z), linked through a massless link. The base is a link on
-  a prismatic joint along the design's axis. A multibody does not collide with itself.
-- Joint stiffness and pre-curvature exactly as on MuJoCo: k = E·I/ℓ inside a beam, 2·E·I/ℓ
-  at the root, the series value at a junction; damping ``damping_time · k``; the
-  pre-curvature torque E·I·κ shared at the junction like MuJoCo's tendons, so the rest
-  angle is κℓ (κℓ/2 at the root). The base follows the rate-limited ramp with the same
-  servo (``base_kp``, ``base_kv``, velocity feed-forward).
+  a prismatic joint along the design's axis; a floating design's first segment is the
+  multibody's free base instead (no hinges). Child beams hang from their parent's tip
+  or (``from_start``) its first segment. pybullet orders the links depth first: the
+  builder maps its own order onto pybullet's. A multibody does not collide with itself.
+- Joint stiffness and pre-curvature by MuJoCo's rules (:func:`_hinges`): k = E·I/ℓ
+  inside a beam with the E·I about that hinge's axis (rectangular sections: two), 2·E·I/ℓ
+  at a clamped root or a kinked junction (the child clamped there), the series value
+  at an in-line junction; damping ``damping_time · k``; the pre-curvature torque per
+  unit curvature k·w·(n · a) over the shares of each beam (n = t × toward, a the hinge's
+  world axis), as MuJoCo's tendon coefficients. The base follows the rate-limited ramp
+  with the same servo (``base_kp``, ``base_kv``, velocity feed-forward).
+- Contact geometry of a floating design as MuJoCo's: the floor meets one sphere per
+  frame (on the massless hinge link, whose turning leaves it in place; a free tip's end
+  sphere and the floating base's capsule ride welded massless links), the objects meet
+  the capsules. The Trunk's capsules meet floor and objects, as calibrated.
 - pybullet multiplies friction coefficients: floor and objects get √μ_o, the robot
   μ_robot / √μ_o (μ_o the smallest object coefficient), so robot–object is μ_robot,
   object–floor μ_o and robot–floor μ_robot (the larger, as MuJoCo takes it).
@@ -47,6 +56,19 @@ the armed body take that Δv is one inverse-dynamics call on it: free motion is
 unchanged to round-off. With it the same floor presses and drags stay under 6 mm of
 penetration and 8 rad/s.
 
+Floating designs (the Multigait): not offered yet (``supports``). The free base's six
+dofs enter the same implicit solve (pybullet's mass matrix is [ω, v, joints] in the base
+frame, its inverse dynamics returns [F, M, τ]); in free flight pybullet then gives the
+joints' Δv to 1e-13 and the weightless arcs to 1e-4 m of MuJoCo's. On the floor it fails:
+without armature the solve predicts the springs relaxing into the floor, contact then
+stops that motion and the step's hCΔv is lost — a curled leg stays flat (M(M+H)⁻¹ ≈ 0.1
+of the spring force reaches the contact); link armature, right for the clamped Trunk,
+also loads the free base's rotation 30–300× (its joint-space A is not H) and the body
+rose 5 mm on curled rear legs where MuJoCo's rises 2 (gait: 22 % of the length apart);
+feeding the last step's contact force back into the solve kicks the gram-light distal
+links at every contact change (diverged in 0.5 s). What it needs: the implicit inertia
+M + H in pybullet's contact solve, or the contacts in the implicit solve.
+
 Known differences from MuJoCo: its contacts are soft and these are not, so dragging the
 trunk over the floor at full base speed differs most (random actions: 0.7–2.2 % of the
 length, mean over 10 steps); a cube flung by a fast sweep lands elsewhere.
@@ -64,7 +86,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
-from softproxy_bench.design import RobotDesign, Scene
+from softproxy_bench.design import Beam, RobotDesign, Scene
 from softproxy_bench.simulation import SimulationDiverged
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy
 
@@ -102,8 +124,12 @@ _mass_matrix = pybullet.calculateMassMatrix
 _inverse_dynamics = pybullet.calculateInverseDynamics
 _motor_array = pybullet.setJointMotorControlArray
 _step = pybullet.stepSimulation
+_base_pose = pybullet.getBasePositionAndOrientation
+_base_velocity = pybullet.getBaseVelocity
 
-_ROBOT_GROUP, _WORLD_GROUP = 2, 1  # collision bits
+# Collision bits, as on MuJoCo: the floor meets the objects and the robot's frame spheres;
+# objects meet everything but the spheres; the robot's capsules meet objects only.
+_FLOOR, _OBJECT, _CAPSULE, _SPHERE = 1, 2, 4, 8
 BASE_MASS = 0.01  # kg, the base plate (as on MuJoCo)
 HINGE_MASS = 1e-6  # kg, the massless link between a segment's two hinges
 HINGE_INERTIA = 1e-12  # kg·m², its inertia
@@ -129,7 +155,8 @@ class PybulletParams:
             (stable while damping_time > dt / 2).
         contact_armature: scale of the rotational inertia each link carries for the
             contact solver, in units of its joint's implicit terms hC + θh²K; 0 turns
-            it off (and the shadow client with it).
+            it off (and the shadow client with it). A floating design carries none
+            (see :func:`armature`).
     """
 
     base_kp: float = 2000.0
@@ -138,6 +165,13 @@ class PybulletParams:
     solver_iterations: int = 20
     implicit_stiffness: float = 1.0
     contact_armature: float = 1.0
+
+
+def armature(design: RobotDesign, params: PybulletParams) -> float:
+    """The contact armature scale the proxy uses: ``params.contact_armature``, 0 for a
+    floating design, whose free base would carry every link's armature as rotational
+    inertia too (the Multigait's: 30–300× its own), which no joint term stands for."""
+    return 0.0 if design.floating else params.contact_armature
 
 
 def _capsule_inertia(mass: float, radius: float, length: float) -> tuple[float, float, float]:
@@ -190,22 +224,78 @@ def _matrices(quats: np.ndarray) -> np.ndarray:
     )
 
 
-def _joint_stiffness(design: RobotDesign, beam, i: int):
-    """Lumped bending stiffness k (N·m/rad) of the joint at the start of segment ``i`` of
-    ``beam``, and each beam's share of the pre-curvature torque there, as on MuJoCo:
-    E·I/ℓ inside a beam, 2·E·I/ℓ at a clamped root, the series value of two half segments
-    where a child beam meets its parent."""
+def _stiffness_about(beam: Beam, rotation: np.ndarray, axis: np.ndarray) -> float:
+    """E·I (N·m²) of ``beam`` (rest frame ``rotation``) for bending about world ``axis``:
+    about local z it bends toward y (E·I_y), about local y toward z (E·I_z)."""
+    ei_y, ei_z = beam.bending_stiffnesses
+    return ei_y * float(axis @ rotation[:, 2]) ** 2 + ei_z * float(axis @ rotation[:, 1]) ** 2
+
+
+@dataclass(frozen=True)
+class _Hinge:
+    """One bending joint: local axis, stiffness k (N·m/rad) and its pre-curvature torque
+    per unit curvature of each bending DoF, (n_bend,) N·m²."""
+
+    axis: tuple[float, float, float]
+    stiffness: float
+    gear: np.ndarray
+
+
+def _hinges(design: RobotDesign, skeleton: Skeleton, b: int, i: int) -> list[_Hinge]:
+    """The two hinges at the start of segment ``i`` of beam ``b`` (none on a floating
+    root's first segment), by MuJoCo's rules (``backends/mujoco/simulation.py``).
+
+    Stiffness E·I/ℓ inside a beam (the E·I about that hinge's axis), 2·E·I/ℓ where the
+    segment is clamped (a root; a child leaving its parent at a kink, the parent taken
+    as rigid there), the series value of two half segments where an in-line child meets
+    its parent. The torque per unit pre-curvature is Σ k·w·(n · a) over the shares
+    (owner beam, w m): n = t × toward the owner's world bending axis, a the hinge's;
+    a share of the parent is counted backward when the child leaves from its start.
+    """
+    beams = design.beams
+    beam = beams[b]
+    rotation = skeleton.rotations[skeleton.beam_frames[b][0]]
     ds = beam.length / beam.n_segments
-    ei = beam.bending_stiffness
+    parent = None if beam.parent is None else next(x for x in beams if x.name == beam.parent)
+    series = None
     if i > 0:
-        return ei / ds, [(beam, 1.0)]
-    if beam.parent is None:
-        return 2.0 * ei / ds, [(beam, 1.0)]
-    parent = next(b for b in design.beams if b.name == beam.parent)
-    dsp = parent.length / parent.n_segments
-    eip = parent.bending_stiffness
-    k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
-    return k, [(parent, k * dsp / (2 * eip)), (beam, k * ds / (2 * ei))]
+        shares, clamped = [(beam, ds)], False
+    elif parent is None:
+        if design.floating:
+            return []
+        shares, clamped = [(beam, ds / 2)], True
+    else:
+        parent_rotation = skeleton.rotations[skeleton.beam_frames[beams.index(parent)][0]]
+        if abs(abs(parent_rotation[:, 0] @ rotation[:, 0]) - 1.0) < 1e-9:
+            sign = -1.0 if beam.from_start else 1.0
+            dsp = parent.length / parent.n_segments
+            shares, clamped = [(parent, sign * dsp / 2), (beam, ds / 2)], False
+            series = (parent, dsp, parent_rotation)
+        else:
+            shares, clamped = [(beam, ds / 2)], True
+    dof_index = {}
+    for owner in beams:
+        for d in range(len(owner.dofs)):
+            dof_index[owner.name, d] = len(dof_index)
+    hinges = []
+    for local_axis, world_axis, ei in (
+        ((0.0, 0.0, 1.0), rotation[:, 2], beam.bending_stiffnesses[0]),
+        ((0.0, -1.0, 0.0), -rotation[:, 1], beam.bending_stiffnesses[1]),
+    ):
+        if series is not None:
+            parent, dsp, parent_rotation = series
+            eip = _stiffness_about(parent, parent_rotation, world_axis)
+            k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
+        else:
+            k = (2.0 if clamped else 1.0) * ei / ds
+        gear = np.zeros(len(dof_index))
+        for owner, weight in shares:
+            owner_rotation = skeleton.rotations[skeleton.beam_frames[beams.index(owner)][0]]
+            for d, dof in enumerate(owner.dofs):
+                n = np.cross(owner_rotation[:, 0], np.asarray(dof.toward, dtype=float))
+                gear[dof_index[owner.name, d]] += k * weight * float(n @ world_axis)
+        hinges.append(_Hinge(local_axis, k, gear))
+    return hinges
 
 
 @dataclass
@@ -214,12 +304,14 @@ class _Model:
 
     body: int
     objects: dict[str, int]
-    n_joints: int
-    base_joint: int | None  # index of the base slide joint, or None
-    stiffness: np.ndarray  # (n,) N·m/rad (N/m for the base)
+    joints: list[int]  # the movable joints (revolute, prismatic), in dof order
+    floating: bool  # the multibody base is free (its 6 dofs come first in M)
+    base_com: np.ndarray  # (3,) the floating base's centre of mass in its frame, m
+    base_joint: int | None  # dof index of the base slide joint, or None
+    stiffness: np.ndarray  # (n,) N·m/rad (N/m for the base), per movable joint
     damping: np.ndarray  # (n,) N·m·s/rad (N·s/m for the base)
     gear: np.ndarray  # (n, n_bend) joint torque per unit pre-curvature, N·m²
-    frame_links: np.ndarray  # (F,) link whose frame is the skeleton frame
+    frame_links: np.ndarray  # (F,) link whose frame is the skeleton frame (-1: base)
     frame_offset: np.ndarray  # (F,) offset along that link's x axis, m
 
 
@@ -271,20 +363,30 @@ def build(
 
     skeleton = Skeleton.from_design(design)
     h, theta = dt / params.substeps, params.implicit_stiffness
-    children = {beam.parent for beam in design.beams}
+    scale = armature(design, params)
+    tip_children = {beam.parent for beam in design.beams if not beam.from_start}
     n_bend = len(design.bending_dofs)
-    dof_index = {}
-    for beam in design.beams:
-        for d in range(len(beam.dofs)):
-            dof_index[beam.name, d] = len(dof_index)
+    identity = [0.0, 0.0, 0.0, 1.0]
+    # Collision shapes as on MuJoCo for a floating design: the floor meets one sphere per
+    # frame, the objects the capsules. The Trunk's capsules meet the floor too, as they
+    # did when its agreement with MuJoCo was measured. Shapes only where something can
+    # meet them.
+    with_spheres = scene.floor is not None and design.floating
+    with_capsules = bool(scene.objects) or (scene.floor is not None and not design.floating)
+
+    def sphere(radius, centre=(0.0, 0.0, 0.0)):
+        if not with_spheres:
+            return -1
+        return pybullet.createCollisionShape(
+            pybullet.GEOM_SPHERE, radius=radius, collisionFramePosition=list(centre), **kw
+        )
 
     # Link arrays for createMultiBody; a link's parent is given as its index + 1 (0: base).
     masses, shapes, positions, orientations, com_positions = [], [], [], [], []
-    parents, types, axes, inertias = [], [], [], []
-    stiffness, damping, gear = [], [], []
-    identity = [0.0, 0.0, 0.0, 1.0]
+    parents, types, axes, inertias, groups = [], [], [], [], []
+    stiffness, damping, gear, joints = [], [], [], []
 
-    def add_link(mass, shape, position, orientation, com, parent, joint_type, axis, inertia):
+    def add_link(mass, shape, position, orientation, com, parent, joint_type, axis, inertia, group):
         masses.append(mass)
         shapes.append(shape)
         positions.append(list(position))
@@ -294,16 +396,32 @@ def build(
         types.append(joint_type)
         axes.append(list(axis))
         inertias.append(list(inertia))
+        groups.append(group)
+        if joint_type != pybullet.JOINT_FIXED:
+            joints.append(len(masses) - 1)
         return len(masses) - 1
+
+    def add_fixed(shape, position, parent, group):
+        """A massless link welded to ``parent``, carrying a shape with its own filter."""
+        return add_link(
+            HINGE_MASS,
+            shape,
+            position,
+            identity,
+            [0, 0, 0],
+            parent,
+            pybullet.JOINT_FIXED,
+            [0, 0, 1],
+            [HINGE_INERTIA] * 3,
+            group,
+        )
 
     root_link, base_joint = -1, None
     origin = np.zeros(3)
     if design.base is not None:
         origin = skeleton.positions[0]
-        base_armature = params.contact_armature * (
-            h * params.base_kv + theta * h * h * params.base_kp
-        )
-        root_link = base_joint = add_link(
+        base_armature = scale * (h * params.base_kv + theta * h * h * params.base_kp)
+        root_link = add_link(
             BASE_MASS + base_armature,
             -1,
             origin,
@@ -313,105 +431,114 @@ def build(
             pybullet.JOINT_PRISMATIC,
             design.base.axis,
             [1e-6] * 3,
+            0,
         )
+        base_joint = len(joints) - 1
         stiffness.append(params.base_kp)
         damping.append(params.base_kv)
         gear.append(np.zeros(n_bend))
 
-    # Contact armature, per segment (both hinges alike): the implicit terms H = hC + θh²K
-    # of the joint, as rotational inertia of the link behind it (see the module docstring).
-    def armature_of(beam, i) -> float:
-        k = _joint_stiffness(design, beam, i)[0]
-        return params.contact_armature * (h * beam.damping_time + theta * h * h) * k
-
-    frame_links = np.full(len(skeleton.positions), -1)
+    base = None  # the floating base: (mass, shape, position, orientation, com, inertia)
+    frame_links = np.full(len(skeleton.positions), -2)
     frame_offset = np.zeros(len(skeleton.positions))
+    first_link: dict[str, int] = {}
     tip_link: dict[str, int] = {}
     for b, beam in enumerate(design.beams):
         frames = skeleton.beam_frames[b]
+        rotation = skeleton.rotations[frames[0]]
         ds = beam.length / beam.n_segments
         segment_mass = beam.mass / beam.n_segments
-        parent_beam = (
-            None
-            if beam.parent is None
-            else design.beams[[x.name for x in design.beams].index(beam.parent)]
-        )
+        parent_beam = None
+        if beam.parent is not None:
+            parent_beam = next(x for x in design.beams if x.name == beam.parent)
         for i in range(beam.n_segments):
-            if i == 0 and parent_beam is None:
+            if i > 0:
+                position, orientation = [ds, 0.0, 0.0], identity
+            elif parent_beam is None:
                 parent_link = root_link
                 position = skeleton.positions[frames[0]] - origin
-                orientation = _quat_xyzw(skeleton.rotations[frames[0]])
-            elif i == 0:
-                parent_link = tip_link[parent_beam.name]
-                position = [parent_beam.length / parent_beam.n_segments, 0.0, 0.0]
-                orientation = identity
+                orientation = _quat_xyzw(rotation)
             else:
-                position, orientation = [ds, 0.0, 0.0], identity
-            k, shares = _joint_stiffness(design, beam, i)
+                parent_rotation = skeleton.rotations[
+                    skeleton.beam_frames[design.beams.index(parent_beam)][0]
+                ]
+                if beam.from_start:
+                    parent_link, position = first_link[parent_beam.name], [0.0, 0.0, 0.0]
+                else:
+                    dsp = parent_beam.length / parent_beam.n_segments
+                    parent_link, position = tip_link[parent_beam.name], [dsp, 0.0, 0.0]
+                orientation = _quat_xyzw(parent_rotation.T @ rotation)
+            hinges = _hinges(design, skeleton, b, i)
             radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
                 beam.n_segments
             )
-            end = ds - radius if (beam.name not in children and i == beam.n_segments - 1) else ds
-            end = max(end, ds / 2)
-            capsule = pybullet.createCollisionShape(
-                pybullet.GEOM_CAPSULE,
-                radius=radius,
-                height=end,
-                collisionFramePosition=[end / 2, 0.0, 0.0],
-                collisionFrameOrientation=[0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5)],
-                **kw,
-            )
-            link = parent_link
-            armature = armature_of(beam, i)
-            axial, transverse, _ = _capsule_inertia(segment_mass, radius, end)
-            for hinge_axis, local_toward, mass, shape, com, inertia in (
-                (
-                    [0.0, 0.0, 1.0],
-                    np.array([0.0, 1.0, 0.0]),
-                    HINGE_MASS,
-                    -1,
-                    [0, 0, 0],
-                    [
-                        HINGE_INERTIA + armature / 2,
-                        HINGE_INERTIA + armature / 2,
-                        HINGE_INERTIA + armature,
-                    ],
-                ),
-                (
-                    [0.0, -1.0, 0.0],
-                    np.array([0.0, 0.0, 1.0]),
-                    segment_mass,
-                    capsule,
-                    [end / 2, 0, 0],
-                    [axial + armature / 2, transverse + armature, transverse + armature / 2],
-                ),
-            ):
-                link = add_link(
-                    mass,
-                    shape,
-                    position,
-                    orientation,
-                    com,
-                    link,
-                    pybullet.JOINT_REVOLUTE,
-                    hinge_axis,
-                    inertia,
+            # The free tip's capsule stops at the body's end instead of overhanging it.
+            free_tip = beam.name not in tip_children and i == beam.n_segments - 1
+            end = max(ds - radius, ds / 2) if free_tip else ds
+            capsule = -1
+            if with_capsules:
+                capsule = pybullet.createCollisionShape(
+                    pybullet.GEOM_CAPSULE,
+                    radius=radius,
+                    height=end,
+                    collisionFramePosition=[end / 2, 0.0, 0.0],
+                    collisionFrameOrientation=[0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5)],
+                    **kw,
                 )
-                position, orientation = [0.0, 0.0, 0.0], identity
-                stiffness.append(k)
-                damping.append(beam.damping_time * k)
-                row = np.zeros(n_bend)
-                for owner, share in shares:
-                    owner_rotation = skeleton.rotations[
-                        skeleton.beam_frames[design.beams.index(owner)][0]
-                    ]
-                    for d, dof in enumerate(owner.dofs):
-                        toward_local = owner_rotation.T @ np.asarray(dof.toward, dtype=float)
-                        row[dof_index[owner.name, d]] += (
-                            share * float(toward_local @ local_toward) * owner.bending_stiffness
-                        )
-                gear.append(row)
-            if frame_links[frames[i]] < 0:
+            axial, transverse, _ = _capsule_inertia(segment_mass, radius, end)
+            if not hinges:
+                # The floating root's first segment is the multibody's base; its capsule
+                # rides on a welded link so that it can have the capsules' filter.
+                base = (segment_mass, sphere(radius), skeleton.positions[frames[0]], rotation)
+                base += ([end / 2, 0.0, 0.0], [axial, transverse, transverse])
+                link = -1
+                add_fixed(capsule, [0.0, 0.0, 0.0], link, _CAPSULE)
+            else:
+                # Contact armature: each joint's implicit terms H = hC + θh²K as
+                # rotational inertia of the link behind it (see the module docstring).
+                arm = [
+                    scale * (h * beam.damping_time + theta * h * h) * x.stiffness for x in hinges
+                ]
+                link = parent_link
+                for hinge, mass, shape, group, com, inertia in (
+                    (
+                        hinges[0],
+                        HINGE_MASS,
+                        sphere(radius),  # the frame's sphere: turning leaves it in place
+                        _SPHERE,
+                        [0, 0, 0],
+                        [HINGE_INERTIA + a for a in (arm[0] / 2, arm[0] / 2, arm[0])],
+                    ),
+                    (
+                        hinges[1],
+                        segment_mass,
+                        capsule,
+                        _CAPSULE,
+                        [end / 2, 0, 0],
+                        [axial + arm[1] / 2, transverse + arm[1], transverse + arm[1] / 2],
+                    ),
+                ):
+                    link = add_link(
+                        mass,
+                        shape,
+                        position,
+                        orientation,
+                        com,
+                        link,
+                        pybullet.JOINT_REVOLUTE,
+                        hinge.axis,
+                        inertia,
+                        group,
+                    )
+                    position, orientation = [0.0, 0.0, 0.0], identity
+                    stiffness.append(hinge.stiffness)
+                    damping.append(beam.damping_time * hinge.stiffness)
+                    gear.append(hinge.gear)
+            if free_tip:
+                add_fixed(sphere(radius, (end, 0.0, 0.0)), [0.0, 0.0, 0.0], link, _SPHERE)
+            if i == 0:
+                first_link[beam.name] = link
+            if frame_links[frames[i]] == -2:
                 frame_links[frames[i]] = link
             parent_link = link
         tip_link[beam.name] = parent_link
@@ -419,12 +546,17 @@ def build(
         frame_offset[frames[-1]] = ds
 
     n = len(masses)
+    if base is None:
+        base = (0.0, -1, [0.0, 0.0, 0.0], np.eye(3), [0.0, 0.0, 0.0], [0.0] * 3)
+    base_mass, base_shape, base_position, base_rotation, base_com, base_inertia = base
     body = pybullet.createMultiBody(
-        baseMass=0.0,
-        baseCollisionShapeIndex=-1,
+        baseMass=base_mass,
+        baseCollisionShapeIndex=base_shape,
         baseVisualShapeIndex=-1,
-        basePosition=[0.0, 0.0, 0.0],
-        baseOrientation=identity,
+        basePosition=list(base_position),
+        baseOrientation=_quat_xyzw(base_rotation),
+        baseInertialFramePosition=list(base_com),
+        baseInertialFrameOrientation=identity,
         linkMasses=masses,
         linkCollisionShapeIndices=shapes,
         linkVisualShapeIndices=[-1] * n,
@@ -437,6 +569,18 @@ def build(
         linkJointAxis=axes,
         **kw,
     )
+    # pybullet orders the links depth first (its joint k + 1 is the link given k-th):
+    # created index -> pybullet's, the joints in pybullet's (the dofs') order.
+    index = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        index[int(pybullet.getJointInfo(body, j, **kw)[1][len("joint") :]) - 1] = j
+    order = np.argsort(index[joints])
+    joints = index[joints][order].tolist()
+    stiffness, damping = np.array(stiffness)[order], np.array(damping)[order]
+    gear = np.array(gear).reshape(len(order), n_bend)[order]
+    if base_joint is not None:
+        base_joint = int(np.flatnonzero(order == base_joint)[0])
+    frame_links = np.where(frame_links >= 0, index[np.maximum(frame_links, 0)], -1)
     # Body-wide settings in a call of their own: pybullet 3.2.7 given a link's mass together
     # with linearDamping, angularDamping or maxJointVelocity also sets the fixed base's mass
     # (it then becomes a floating base).
@@ -448,35 +592,45 @@ def build(
         maxJointVelocity=MAX_JOINT_VELOCITY,
         **kw,
     )
+    robot_friction = design.friction / floor_friction
+    if design.floating:
+        pybullet.changeDynamics(
+            body, -1, localInertiaDiagonal=list(base_inertia), lateralFriction=robot_friction, **kw
+        )
     for link in range(n):
         pybullet.changeDynamics(
             body,
-            link,
+            int(index[link]),
             localInertiaDiagonal=inertias[link],
-            lateralFriction=design.friction / floor_friction,
+            lateralFriction=robot_friction,
             jointDamping=0.0,
             **kw,
         )
-    # Collision groups, as on MuJoCo: the robot meets the world, never itself (pybullet
-    # would skip its self-pairs anyway, after the broadphase: this saves ≈ 14 % a step).
-    for link in range(-1, n):
-        pybullet.setCollisionFilterGroupMask(body, link, _ROBOT_GROUP, _WORLD_GROUP, **kw)
-    for uid in [*objects.values(), *([floor] if scene.floor is not None else [])]:
-        pybullet.setCollisionFilterGroupMask(
-            uid, -1, _WORLD_GROUP, _WORLD_GROUP | _ROBOT_GROUP, **kw
-        )
+    # Collision groups, as on MuJoCo: frame spheres meet the floor, capsules the objects,
+    # the robot never itself (pybullet would skip its self-pairs anyway, after the
+    # broadphase: this saves ≈ 14 % a step).
+    masks = {0: 0, _SPHERE: _FLOOR, _CAPSULE: _OBJECT | (0 if design.floating else _FLOOR)}
+    for link, group in [(-1, _SPHERE if design.floating else 0), *zip(index, groups, strict=True)]:
+        pybullet.setCollisionFilterGroupMask(body, int(link), group, masks[group], **kw)
+    for uid in objects.values():
+        pybullet.setCollisionFilterGroupMask(uid, -1, _OBJECT, _FLOOR | _OBJECT | _CAPSULE, **kw)
+    if scene.floor is not None:
+        robot = _SPHERE if design.floating else _CAPSULE
+        pybullet.setCollisionFilterGroupMask(floor, -1, _FLOOR, _OBJECT | robot, **kw)
     # Free the joints of pybullet's default velocity motors: the springs are torques.
     pybullet.setJointMotorControlArray(
-        body, list(range(n)), pybullet.VELOCITY_CONTROL, forces=[0.0] * n, **kw
+        body, joints, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(joints), **kw
     )
     return _Model(
         body=body,
         objects=objects,
-        n_joints=n,
+        joints=joints,
+        floating=design.floating,
+        base_com=np.asarray(base_com, dtype=float),
         base_joint=base_joint,
-        stiffness=np.array(stiffness),
-        damping=np.array(damping),
-        gear=np.array(gear),
+        stiffness=stiffness,
+        damping=damping,
+        gear=gear,
         frame_links=frame_links,
         frame_offset=frame_offset,
     )
@@ -499,12 +653,13 @@ class PybulletProxy(SkinnedProxy):
 
     @staticmethod
     def supports(design: RobotDesign) -> bool:
-        """Clamped or base-driven skeletons of straight, circular-section beams (the
-        Trunk); floating, branched ones (the Multigait) are not built here yet."""
-        return not design.floating and all(
-            beam.section_size is None and beam.axis is None and not beam.from_start
-            for beam in design.beams
-        )
+        """Clamped or base-driven skeletons, branched or not, circular or rectangular
+        sections (the Trunk). Floating ones (the Multigait) are built — the free base is
+        exact in free flight and weightless — but not offered: without contact armature
+        the implicit springs cannot push against the floor (a curled leg stays flat),
+        and the link armature that works for the Trunk would weigh on the free base's
+        rotation too (see the module docstring)."""
+        return not design.floating
 
     def __init__(
         self,
@@ -526,7 +681,7 @@ class PybulletProxy(SkinnedProxy):
         # The chain without the contact armature, never stepped: its mass matrix and bias
         # are the physical ones the springs are integrated with.
         self._shadow = -1
-        if self.params.contact_armature > 0:
+        if armature(design, self.params) > 0:
             self._shadow = pybullet.connect(pybullet.DIRECT)
             if self._shadow < 0:
                 raise RuntimeError("pybullet could not open a DIRECT physics client")
@@ -546,18 +701,24 @@ class PybulletProxy(SkinnedProxy):
         pybullet.resetSimulation(**kw)
         self._model = model = build(self._client, self.design, self.scene, self._dt, self.params)
         self._kw = kw
-        n = model.n_joints
-        self._joints = list(range(n))
-        self._zeros = [0.0] * n
-        self._n, self._nn = n, n * n
+        self._joints = model.joints
+        n = len(model.joints)
+        # The dynamics' state: 6 base dofs (angular, then linear velocity, in the base
+        # frame: pybullet's order for a floating base) before the joints.
+        self._nb = nb = 6 if model.floating else 0
+        self._zeros = [0.0] * (n + nb)
+        self._n, self._nn = n + nb, (n + nb) ** 2
         h = self._dt / self.params.substeps
         theta = self.params.implicit_stiffness
         self._h, self._inv_h = h, 1.0 / h
         self._hk = h * model.stiffness
         self._hc = h * model.damping + theta * h * h * model.stiffness
-        self._implicit = np.diag(self._hc)
-        links, self._frame_index = np.unique(model.frame_links, return_inverse=True)
-        self._links = links.tolist()
+        self._implicit = np.diag(np.concatenate([np.zeros(nb), self._hc]))
+        links = model.frame_links
+        self._base_frames = np.flatnonzero(links < 0)
+        self._link_frames = np.flatnonzero(links >= 0)
+        unique, self._frame_index = np.unique(links[self._link_frames], return_inverse=True)
+        self._links = unique.tolist()
         self._frame_offset = model.frame_offset
 
     # Simulation protocol -------------------------------------------------------------------
@@ -590,6 +751,7 @@ class PybulletProxy(SkinnedProxy):
             q_ref[:, model.base_joint] = base
             v_ref[:, model.base_joint] = np.diff(base, prepend=self._commanded[-1]) / dt
         drive += model.stiffness * q_ref + model.damping * v_ref
+        drive = np.pad(drive, ((0, 0), (self._nb, 0)))  # a floating base: no drive
         self._frames_changed()
         try:
             for row in drive:
@@ -606,13 +768,25 @@ class PybulletProxy(SkinnedProxy):
         Linearly implicit Euler on M(q) v' = drive − K q − C v − b(q, v):
         (M + hC + θh²K) Δv = h (drive − K q − C v − b) − θh²K v, then the torque that makes
         pybullet's own explicit step give that Δv, τ = M Δv / h + b (b: gravity, Coriolis).
-        Contacts act on top, through pybullet's constraint solver.
+        A floating base's 6 dofs take part (no spring, no drive): its rows of τ are zero
+        for the physical M and b (measured: pybullet's step then gives the joints' Δv
+        to 1e-13 in free flight). Contacts act on top, through pybullet's constraint
+        solver.
         """
         body, joints, kw = self._model.body, self._joints, self._kw
         states = _joint_states(body, joints, **kw)
         q = [s[0] for s in states]
         v = [s[1] for s in states]
-        n, nn, chain = self._n, self._nn, itertools.chain.from_iterable
+        n, nn, nb, chain = self._n, self._nn, self._nb, itertools.chain.from_iterable
+        q_id = q
+        if nb:
+            position, quat = _base_pose(body, **kw)
+            linear, angular = _base_velocity(body, **kw)
+            rotation = _matrices(np.array([quat]))[0]
+            # Inverse dynamics takes the base pose (position, quaternion) before the joints.
+            q_id = [*position, *quat, *q]
+            # Velocities: the base's angular, then linear, in its own frame.
+            v = [*(np.array(angular) @ rotation), *(np.array(linear) @ rotation), *v]
         # The physical mass matrix and bias: the shadow's, or the body's without armature.
         source = (
             (self._shadow_body, {"physicsClientId": self._shadow})
@@ -620,18 +794,29 @@ class PybulletProxy(SkinnedProxy):
             else (body, kw)
         )
         mass = np.fromiter(chain(_mass_matrix(source[0], q, **source[1])), float, nn).reshape(n, n)
-        bias = np.array(_inverse_dynamics(source[0], q, v, self._zeros, **source[1]))
-        rhs = self._h * (drive - bias) - self._hk * np.array(q) - self._hc * np.array(v)
+        bias = self._generalized(_inverse_dynamics(source[0], q_id, v, self._zeros, **source[1]))
+        rhs = self._h * (drive - bias)
+        rhs[nb:] -= self._hk * np.array(q) + self._hc * np.array(v[nb:])
         _, dv, info = _dposv(mass + self._implicit, rhs, overwrite_a=1, overwrite_b=1)
         if self._shadow >= 0:
             # M_armed Δv/h + b_armed, by inverse dynamics of the body that is stepped.
-            torque = np.array(_inverse_dynamics(body, q, v, (dv * self._inv_h).tolist(), **kw))
+            torque = self._generalized(
+                _inverse_dynamics(body, q_id, v, (dv * self._inv_h).tolist(), **kw)
+            )
         else:
             torque = mass @ dv * self._inv_h + bias
         if info != 0 or not math.isfinite(torque.sum()):
             raise SimulationDiverged(f"pybullet state became non-finite at t = {self._time:.3f} s")
-        _motor_array(body, joints, pybullet.TORQUE_CONTROL, forces=torque.tolist(), **kw)
+        _motor_array(body, joints, pybullet.TORQUE_CONTROL, forces=torque[nb:].tolist(), **kw)
         _step(**kw)
+
+    def _generalized(self, forces) -> np.ndarray:
+        """pybullet's inverse dynamics in the mass matrix's order: a floating base's
+        (force, moment) comes first there, (angular, linear) in the mass matrix."""
+        forces = np.array(forces)
+        if self._nb:
+            forces[:6] = np.concatenate([forces[3:6], forces[:3]])
+        return forces
 
     def _check(self) -> None:
         states = pybullet.getJointStates(self._model.body, self._joints, **self._kw)
@@ -654,12 +839,20 @@ class PybulletProxy(SkinnedProxy):
             )
 
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
-        states = pybullet.getLinkStates(
-            self._model.body, self._links, computeForwardKinematics=1, **self._kw
-        )
-        flat = np.array([s[4] + s[5] for s in states])[self._frame_index]
-        rotations = _matrices(flat[:, 3:])
-        positions = flat[:, :3] + self._frame_offset[:, None] * rotations[:, :, 0]
+        kw = self._kw
+        poses = np.empty((len(self._frame_offset), 7))
+        if self._links:
+            states = pybullet.getLinkStates(
+                self._model.body, self._links, computeForwardKinematics=1, **kw
+            )
+            poses[self._link_frames] = np.array([s[4] + s[5] for s in states])[self._frame_index]
+        if len(self._base_frames):
+            # The base's pose is its centre of mass's: step back to its frame origin.
+            position, quat = pybullet.getBasePositionAndOrientation(self._model.body, **kw)
+            origin = np.array(position) - _matrices(np.array([quat]))[0] @ self._model.base_com
+            poses[self._base_frames] = [*origin, *quat]
+        rotations = _matrices(poses[:, 3:])
+        positions = poses[:, :3] + self._frame_offset[:, None] * rotations[:, :, 0]
         return positions, rotations
 
     def object_pose(self, name: str) -> np.ndarray:
