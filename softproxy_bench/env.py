@@ -104,13 +104,8 @@ class SoftRobotEnv(gym.Env):
             task.design, task.scene, dt, **(backend_options or {})
         )
         self.substeps = substeps
-        configuration = command == "configuration" and fidelity == "fem"
-        self._command = (
-            task.configuration_command
-            if configuration
-            else (lambda action: task.command(action, fidelity))
-        )
-        self.action_space = task.action_space("proxy" if configuration else fidelity)
+        self._configuration = command == "configuration" and fidelity == "fem"
+        self.action_space = task.action_space("proxy" if self._configuration else fidelity)
         self.observation_space = task.observation_space()
         self._last_obs: np.ndarray | None = None
 
@@ -169,7 +164,11 @@ class SoftRobotEnv(gym.Env):
         if self._last_obs is None:
             raise RuntimeError("call reset() before step()")
         action = self._validate(action)
-        self.simulation.actuate(self._command(action))
+        if self._configuration:
+            command = self.task.configuration_command(action)
+        else:
+            command = self.task.command(action, self.fidelity)
+        self.simulation.actuate(command)
         try:
             self.simulation.step(self.substeps)
             obs = self.task.observation(self.simulation)
