@@ -117,7 +117,8 @@ def test_trajectories_agree_with_mujoco():
     """The same 10 actions (3 s, pushing the cube) on the MuJoCo and pybullet proxies give
     skeleton trajectories within 5 % of the trunk length, mean over time and points.
 
-    Measured: 0.39 % mean (0.76 mm), 1.8 % at the worst point and step. The models are
+    Measured: 0.81 % mean, 4.0 % at the worst point and step (0.39 % and 1.8 % while
+    MuJoCo's trunk met the floor with its capsules rather than frame spheres). The models are
     the same (lumped stiffness, damping, pre-curvature); the integrators differ (MuJoCo
     implicitfast, here backward Euler) and so do the contacts (MuJoCo's soft ones, and
     pybullet's constraint solver seeing the contact armature). Uniform random actions,
