@@ -12,6 +12,7 @@ Nothing here loops over elements or nodes in Python. Units: m, N, Pa, kg.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,19 +100,51 @@ class ElasticState:
 
 
 class Corotational:
-    """Corotational linear tetrahedra for one mesh and material.
+    """Corotational linear tetrahedra for one mesh and one material per element.
 
     Args:
         mesh: the rest mesh.
-        material: Young's modulus, Poisson ratio, density.
+        material: Young's modulus, Poisson ratio, density — one :class:`Material` for the
+            whole mesh, or a sequence of them indexed by ``labels``.
+        labels: (T,) index into ``material`` of each tet's material (a sequence needs it).
+
+    Attributes:
+        lame_lambda, lame_mu: Lamé parameters, Pa: floats for one material, (T,) arrays
+            per element otherwise.
+        densities: (T,) mass density of each tet, kg/m³.
     """
 
-    def __init__(self, mesh: TetMesh, material: Material) -> None:
+    def __init__(
+        self,
+        mesh: TetMesh,
+        material: Material | Sequence[Material],
+        labels: np.ndarray | None = None,
+    ) -> None:
         self.mesh = mesh
         self.material = material
-        E, nu = material.young, material.poisson
+        if isinstance(material, Material):
+            if labels is not None:
+                raise ValueError("labels need a sequence of materials")
+            E, nu = material.young, material.poisson
+            self.densities = np.full(mesh.n_tets, float(material.density))
+            self.homogeneous = True
+        else:
+            materials = tuple(material)
+            labels = np.asarray(labels if labels is not None else [], dtype=np.int64)
+            if labels.shape != (mesh.n_tets,):
+                raise ValueError(f"labels must be ({mesh.n_tets},), got {labels.shape}")
+            if labels.min() < 0 or labels.max() >= len(materials):
+                raise ValueError(f"labels must index the {len(materials)} materials")
+            E = np.array([m.young for m in materials])[labels]
+            nu = np.array([m.poisson for m in materials])[labels]
+            self.densities = np.array([m.density for m in materials], dtype=float)[labels]
+            self.homogeneous = False
+        self.labels = labels
         self.lame_lambda = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
         self.lame_mu = E / (2.0 * (1.0 + nu))
+        # Shapes that broadcast against (T, 3, 3) stresses.
+        self._lam3 = self.lame_lambda if self.homogeneous else self.lame_lambda[:, None, None]
+        self._mu3 = self.lame_mu if self.homogeneous else self.lame_mu[:, None, None]
         corners = mesh.nodes[mesh.tets]
         inverse_edges = np.linalg.inv(np.transpose(corners[:, 1:] - corners[:, :1], (0, 2, 1)))
         # Gradients of the 4 shape functions, (T, 4, 3) 1/m: rows of Dm⁻¹, node 0 = −Σ.
@@ -127,7 +160,7 @@ class Corotational:
 
     def lumped_masses(self) -> np.ndarray:
         """(N,) nodal masses, kg: a quarter of each tet's mass to each of its nodes."""
-        share = np.repeat(self.material.density * self.volumes / 4.0, 4)
+        share = np.repeat(self.densities * self.volumes / 4.0, 4)
         return np.bincount(self._scatter, weights=share, minlength=self.mesh.n_nodes)
 
     def deformation_gradients(self, positions: np.ndarray) -> np.ndarray:
@@ -141,7 +174,7 @@ class Corotational:
         local = np.matmul(np.transpose(R, (0, 2, 1)), F)
         strain = 0.5 * (local + np.transpose(local, (0, 2, 1))) - np.eye(3)
         trace = np.einsum("tii->t", strain)
-        stress = 2.0 * self.lame_mu * strain
+        stress = 2.0 * self._mu3 * strain
         stress[:, [0, 1, 2], [0, 1, 2]] += (self.lame_lambda * trace)[:, None]
         energy_density = self.lame_mu * np.einsum("tij,tij->t", strain, strain)
         energy_density += 0.5 * self.lame_lambda * trace**2
@@ -192,7 +225,7 @@ class Corotational:
         hat[:, 0, 1], hat[:, 0, 2], hat[:, 1, 2] = -omega[:, 2], omega[:, 1], -omega[:, 0]
         hat[:, 1, 0], hat[:, 2, 0], hat[:, 2, 1] = omega[:, 2], -omega[:, 1], omega[:, 0]
         dR = np.matmul(R, hat)
-        mu, lam = self.lame_mu, self.lame_lambda
+        mu, lam = self._mu3, self._lam3
         dP = 2.0 * mu * (dF - dR) + lam * (trace_S - 3.0)[:, None, None] * dR
         dP += lam * np.einsum("tii->t", M)[:, None, None] * R
         dP *= self.volumes[:, None, None]
@@ -255,7 +288,8 @@ class StiffnessAssembler:
         self.diagonal_slots = np.flatnonzero(rows_in_ff == self.K_ff.indices)
         isotropic = np.zeros(shape)
         diagonal = np.arange(3)
-        isotropic[:, :, diagonal, :, diagonal] = elasticity.lame_mu * elasticity._gram[None]
+        mu = elasticity.lame_mu if elasticity.homogeneous else elasticity.lame_mu[:, None, None]
+        isotropic[:, :, diagonal, :, diagonal] = mu * elasticity._gram[None]
         self._constant = self._scatter(self._slots, isotropic)
 
     def _pattern(
@@ -285,10 +319,18 @@ class StiffnessAssembler:
         """
         e = self._elasticity
         G = np.matmul(e.gradients, np.transpose(rotations, (0, 2, 1)))  # (T, 4, 3)
-        outer = (G * e.volumes[:, None, None])[:, :, :, None, None] * G[:, None, None, :, :]
-        summed = self._scatter(self._slots, outer)
-        data = e.lame_lambda * summed
-        data += e.lame_mu * summed[self._swap]
+        if e.homogeneous:
+            outer = (G * e.volumes[:, None, None])[:, :, :, None, None] * G[:, None, None, :, :]
+            summed = self._scatter(self._slots, outer)
+            data = e.lame_lambda * summed
+            data += e.lame_mu * summed[self._swap]
+        else:
+            # Per-element Lamé parameters: the λ and μ sums are scattered separately.
+            weighted = G * e.volumes[:, None, None]
+            for_lambda = (weighted * e.lame_lambda[:, None, None])[:, :, :, None, None]
+            data = self._scatter(self._slots, for_lambda * G[:, None, None, :, :])
+            for_mu = (weighted * e.lame_mu[:, None, None])[:, :, :, None, None]
+            data += self._scatter(self._slots, for_mu * G[:, None, None, :, :])[self._swap]
         data += self._constant
         self.K_ff.data = data[: self._split]
         self.K_fc.data = data[self._split : self._dump]

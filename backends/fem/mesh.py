@@ -97,8 +97,9 @@ class TetMesh:
 
     def boundary_faces(self) -> np.ndarray:
         """(F, 3) node indices of the faces used by one tet only, oriented outward."""
-        # Faces opposite node 0..3, each listed counter-clockwise seen from outside.
-        local = np.array([[1, 3, 2], [0, 2, 3], [0, 3, 1], [0, 1, 2]])
+        # Faces opposite node 0..3, each listed counter-clockwise seen from outside: for a
+        # positively oriented tet, (x_b − x_a) × (x_c − x_a) points away from the 4th node.
+        local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
         faces = self._tets[:, local].reshape(-1, 3)
         keys = np.sort(faces, axis=1)
         _, index, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)

@@ -21,6 +21,7 @@ Units: m, s, kg, N, Pa. Arrays are node-major: (N, 3), flattened as DOF 3·node 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,7 +100,7 @@ class FEMSimulation:
 
     Args:
         mesh: the rest mesh.
-        material: E, ν, ρ.
+        material: E, ν, ρ: one :class:`Material`, or a sequence indexed by ``labels``.
         fixed: which nodes are fixed: an (N,) bool mask or node indices; None for none
             (then only dynamics is possible, not :meth:`solve_static`).
         gravity: (3,) acceleration, m/s².
@@ -109,18 +110,20 @@ class FEMSimulation:
             default.
         max_strain: a corotated strain (Frobenius norm) above this means the simulation
             exploded: :class:`SimulationDiverged` is raised.
+        labels: (T,) index of each tet's material in a sequence ``material``.
     """
 
     def __init__(
         self,
         mesh: TetMesh,
-        material: Material,
+        material: Material | Sequence[Material],
         fixed: np.ndarray | None = None,
         gravity: tuple[float, float, float] = (0.0, 0.0, -9.81),
         dt: float = 0.01,
         rayleigh: tuple[float, float] = (0.1, 0.1),
         solver: str | None = None,
         max_strain: float = 10.0,
+        labels: np.ndarray | None = None,
     ) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt}")
@@ -130,7 +133,7 @@ class FEMSimulation:
         self.rayleigh = (float(rayleigh[0]), float(rayleigh[1]))
         self.gravity = np.array(gravity, dtype=float).reshape(3)
         self.max_strain = float(max_strain)
-        self.elasticity = Corotational(mesh, material)
+        self.elasticity = Corotational(mesh, material, labels)
         self.masses = self.elasticity.lumped_masses()
         mask = np.zeros(mesh.n_nodes, dtype=bool)
         if fixed is not None:
@@ -264,14 +267,22 @@ class FEMSimulation:
     def _applied_forces(self) -> np.ndarray:
         return self.masses[:, None] * self.gravity + self._external
 
-    def prepare_step(self) -> StepSystem:
-        """Linearize at the current state, assemble and factor A, solve the free motion.
+    def linearize_step(self) -> tuple[sp.csr_array, np.ndarray]:
+        """Linearize at the current state: the step's matrix A and right-hand side b.
+
+        A Δv = b on the free DOFs gives the unconstrained step. The step is left pending
+        at Δv = 0 (x + h v, fixed nodes moving to their targets): commit it with
+        :meth:`finish_step` (``velocity_change`` the (N, 3) Δv, zero on fixed nodes) —
+        for a caller that solves its own system with A (a constraint solver that factors
+        A plus a shift, say). :meth:`prepare_step` is this plus the factorization and the
+        free solve.
 
         Returns:
-            The step's system; pass constraint impulses to :meth:`finish_step`.
+            (A, b): A (n_free, n_free) kg, owned by the simulation and overwritten by the
+            next linearization; b (n_free,) N·s.
 
         Raises:
-            SimulationDiverged: on an exploded strain or a non-finite solve.
+            SimulationDiverged: on an exploded strain.
         """
         h = self.dt
         alpha, beta = self.rayleigh
@@ -287,9 +298,38 @@ class FEMSimulation:
         new_fixed_v = (self._fixed_targets - self._x[self.fixed_nodes]) / h
         forces = (state.forces + self._applied_forces()).ravel()[self.free_dofs]
         v_free = v[self.free_dofs]
-        stiff_v = K_ff @ v_free + K_fc @ new_fixed_v.ravel()
+        stiff_v = K_ff @ v_free
+        if len(self.fixed_nodes):
+            stiff_v += K_fc @ new_fixed_v.ravel()
         rhs = h * (forces - alpha * self._dof_masses[self.free_dofs] * v_free)
         rhs -= h * (beta + h) * stiff_v
+        v_new = self._v.copy()
+        v_new[self.fixed_nodes] = new_fixed_v
+        x_new = self._x + h * v_new
+        x_new[self.fixed_nodes] = self._fixed_targets
+        self._pending = (x_new, v_new)
+        return A, rhs
+
+    @property
+    def diagonal_slots(self) -> np.ndarray:
+        """(n_free,) positions of the diagonal entries in the data of the step's matrix A."""
+        return self._assembler.diagonal_slots
+
+    @property
+    def solver(self) -> LinearSolver:
+        """The linear solver the steps factor their matrices with."""
+        return self._solver
+
+    def prepare_step(self) -> StepSystem:
+        """Linearize at the current state, assemble and factor A, solve the free motion.
+
+        Returns:
+            The step's system; pass constraint impulses to :meth:`finish_step`.
+
+        Raises:
+            SimulationDiverged: on an exploded strain or a non-finite solve.
+        """
+        A, rhs = self.linearize_step()
         self._solver.factorize(A)
         dv = self._solver.solve(rhs)
         if not np.isfinite(dv).all():
@@ -297,19 +337,16 @@ class FEMSimulation:
                 f"t = {self._time:.4g} s: the linear solve ({self._solver.name}) returned "
                 f"non-finite velocity changes"
             )
-        v_new = self._v.copy()
+        x_new, v_new = self._pending
         v_new.ravel()[self.free_dofs] += dv
-        v_new[self.fixed_nodes] = new_fixed_v
-        x_new = self._x + h * v_new
-        x_new[self.fixed_nodes] = self._fixed_targets
-        self._pending = (x_new, v_new)
+        x_new.ravel()[self.free_dofs] += self.dt * dv
         return StepSystem(
             matrix=A,
             solver=self._solver,
             free_dofs=self.free_dofs,
             free_velocities=v_new,
             free_positions=x_new,
-            dt=h,
+            dt=self.dt,
         )
 
     def finish_step(

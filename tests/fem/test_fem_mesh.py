@@ -30,6 +30,15 @@ def test_box_is_conforming():
     assert len(mesh.boundary_faces()) == 4 * (nx * ny + ny * nz + nx * nz)
 
 
+def test_boundary_faces_are_oriented_outward():
+    """Divergence theorem on the boundary: (1/6) Σ x_a · (x_b × x_c) is +V for faces
+    oriented outward (counter-clockwise seen from outside), −V for inward ones."""
+    mesh = TetMesh.box(size=(1.0, 2.0, 0.5), cells=(3, 2, 2), origin=(-0.3, 0.2, 0.1))
+    faces, x = mesh.boundary_faces(), mesh.nodes
+    volume = np.einsum("fi,fi->", x[faces[:, 0]], np.cross(x[faces[:, 1]], x[faces[:, 2]])) / 6
+    assert volume == pytest.approx(1.0, rel=1e-12)
+
+
 def test_rejects_inverted_tet_naming_it():
     mesh = TetMesh.box(size=(1.0, 1.0, 1.0), cells=(2, 1, 1))
     tets = mesh.tets.copy()
