@@ -1,0 +1,290 @@
+"""A pneumatic slab robot (the Multigait) on the FEM backend, as a Simulation plugin.
+
+The body is a :class:`~softproxy_bench.design.SlabBody` meshed by :func:`.slab.slab_mesh`:
+the design's material above the bottom layer, ``body.bottom_material`` in it (one
+material per tet), the density scaled so that the mesh carries the design's mass. The
+design's cavities are closed holes inside the mesh. The robot is free-floating (no node is
+clamped; the step matrix is SPD thanks to the mass) and rests on the scene's floor.
+
+Command layout: the target volume growth ΔV of each cavity, m³, in ``design.cavities``
+order, clipped to [0, volume_max] and ramped toward at the cavities' rate limits (m³/s).
+
+Each step of dt:
+
+1. the commanded volume growths move toward their targets at the rate limits;
+2. the implicit-Euler system A Δv = b is linearized at the current state
+   (:meth:`FEMSimulation.linearize_step`);
+3. the floor contacts of the boundary nodes within ``contact_margin`` of the floor at
+   x + h v (Coulomb friction μ = ``design.friction``, non-penetration) and the cavity
+   volumes V_c(x_new) = V_c,rest + ΔV_c (bilateral: the pressure p_c is the multiplier,
+   linearized at x + h v) are solved together by ADMM on the node velocities
+   (:mod:`.admm`: exact conditions, no penalty stiffness, stopped at ``admm_tol`` m on
+   its primal and dual residuals);
+4. the step is committed.
+
+Observables: :attr:`commanded_volumes` (m³), :meth:`volume_growth` (achieved ΔV, m³),
+:attr:`pressures` (Pa, the last step's multipliers), :attr:`last_solve` (ADMM iterations
+and residuals), :attr:`contact_impulses`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
+from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.skeleton import Skeleton
+
+from .active_set import ContactNotConverged as ActiveSetNotConverged
+from .active_set import FloorActiveSet
+from .admm import ContactNotConverged, FloorADMM
+from .cavity import CavitySurface
+from .linsolve import make_solver
+from .simulation import FEMSimulation
+from .simulation import SimulationDiverged as FEMDiverged
+from .slab import slab_mesh
+
+__all__ = ["PneumaticRobot"]
+
+
+class PneumaticRobot:
+    """A slab body with pneumatic cavities on a floor (see the module docstring).
+
+    Args:
+        design: a floating design with a :class:`SlabBody` and cavities.
+        scene: must have a floor; objects are not supported.
+        dt: time step, s.
+        resolution: mesh refinement of :func:`.slab.slab_mesh` (spacings 4 mm in plane
+            and 2 mm through the thickness at 1, divided by the resolution).
+        solver: linear solver name, None for the default.
+        rayleigh: (α 1/s, β s) Rayleigh damping.
+        contact_margin: floor distance at x + h v below which a boundary node is a
+            contact candidate, m.
+        contact_solver: "active-set" (exact, :mod:`.active_set`; the default, chosen by
+            measurement) or "admm" (:mod:`.admm`, the measured alternative).
+        contact_max_iter: cap on the contact solver's iterations; exceeding it raises
+            SimulationDiverged.
+        admm_tol: ADMM tolerance on the contact rows (gap and slip per step), m.
+        rho_scale: ADMM weight relative to each node's diagonal of A (see :mod:`.admm`).
+    """
+
+    fidelity = "fem"
+
+    @staticmethod
+    def supports(design: RobotDesign) -> bool:
+        """Whether the design is a floating slab body (cavities optional)."""
+        return isinstance(design.body, SlabBody) and design.floating
+
+    def __init__(
+        self,
+        design: RobotDesign,
+        scene: Scene,
+        dt: float = 0.01,
+        resolution: int = 1,
+        solver: str | None = None,
+        rayleigh: tuple[float, float] = (0.1, 0.1),
+        contact_margin: float = 1e-3,
+        contact_solver: str = "active-set",
+        contact_max_iter: int = 30,
+        admm_tol: float = 1e-7,
+        rho_scale: float = 0.1,
+    ) -> None:
+        if not self.supports(design):
+            raise ValueError(
+                f"design {design.name!r}: PneumaticRobot builds a floating SlabBody, got "
+                f"{type(design.body).__name__} (floating={design.floating})"
+            )
+        if scene.floor is None:
+            raise ValueError("PneumaticRobot needs a floor in the scene")
+        if scene.objects:
+            raise ValueError(
+                f"PneumaticRobot has no rigid objects; the scene has "
+                f"{[o.name for o in scene.objects]}"
+            )
+        self.design, self.scene = design, scene
+        self._options = dict(
+            resolution=resolution,
+            solver=solver,
+            rayleigh=rayleigh,
+            contact_margin=contact_margin,
+            contact_solver=contact_solver,
+            contact_max_iter=contact_max_iter,
+            admm_tol=admm_tol,
+            rho_scale=rho_scale,
+        )
+        body = design.body
+        slab = slab_mesh(body, design.cavities, resolution)
+        self.slab, self.mesh = slab, slab.mesh
+        materials = (design.material, body.bottom_material)
+        labels = slab.bottom.astype(np.int64)
+        volumes = self.mesh.volumes()
+        # The mesh's volume differs slightly from the design's: keep the design's mass.
+        mass = sum(m.density * volumes[labels == i].sum() for i, m in enumerate(materials))
+        scale = design.mass / mass
+        materials = tuple(Material(m.young, m.poisson, m.density * scale) for m in materials)
+        self.fem = FEMSimulation(
+            self.mesh,
+            materials,
+            labels=labels,
+            gravity=scene.gravity,
+            dt=dt,
+            rayleigh=rayleigh,
+            solver=solver,
+        )
+        self.cavities = [CavitySurface(f, self.mesh.n_nodes) for f in slab.cavity_faces]
+        self.rest_volumes = np.array([c.volume(self.mesh.nodes) for c in self.cavities])
+        floor = scene.floor
+        if not np.allclose(np.asarray(floor.normal, dtype=float), (0.0, 0.0, 1.0)):
+            raise ValueError(f"PneumaticRobot needs a horizontal floor (normal +z), got {floor}")
+        if contact_solver == "active-set":
+            A, _ = self.fem.linearize_step()
+            self.fem.reset()
+            self.contact = FloorActiveSet(
+                self.mesh.n_nodes,
+                A,
+                self.fem.diagonal_slots,
+                self.fem.solver,
+                height=float(floor.point[2]),
+                mu=design.friction,
+                max_iter=contact_max_iter,
+            )
+        elif contact_solver == "admm":
+            self.contact = FloorADMM(
+                self.mesh.n_nodes,
+                self.fem.diagonal_slots,
+                self.fem.solver,
+                make_solver(solver),
+                normal=np.asarray(floor.normal, dtype=float),
+                point=np.asarray(floor.point, dtype=float),
+                mu=design.friction,
+                tol=admm_tol,
+                max_iter=contact_max_iter,
+                rho_scale=rho_scale,
+            )
+        else:
+            raise ValueError(
+                f"contact_solver must be 'active-set' or 'admm', got {contact_solver!r}"
+            )
+        # Contact candidates: the outer surface's nodes (a cavity's walls are inside).
+        boundary = self.mesh.boundary_faces()
+        inner = np.unique(np.concatenate(slab.cavity_faces)) if slab.cavity_faces else []
+        self._contact_nodes = np.setdiff1d(np.unique(boundary), inner)
+        skeleton = Skeleton.from_design(design)
+        j, k, w = skeleton.points_along(design.n_state_points)
+        rest_points = (1 - w[:, None]) * skeleton.positions[j] + w[:, None] * skeleton.positions[k]
+        self._state_map = self._barycentric(rest_points)
+        self._surface_map = self._barycentric(design.surface.vertices)
+        self._rate = np.array([c.rate for c in design.cavities])
+        self._high = np.array([c.volume_max for c in design.cavities])
+        self.margin = contact_margin
+        self.reset()
+
+    def _barycentric(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tets, weights = self.mesh.locate(points)
+        return self.mesh.tets[tets], weights
+
+    @staticmethod
+    def _map(mapping: tuple[np.ndarray, np.ndarray], positions: np.ndarray) -> np.ndarray:
+        nodes, weights = mapping
+        return np.einsum("kj,kjd->kd", weights, positions[nodes])
+
+    # Simulation protocol -------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.fem.dt
+
+    @property
+    def time(self) -> float:
+        return self.fem.time
+
+    def reset(self) -> None:
+        self.fem.reset()
+        self.contact.reset()
+        self._commanded = np.zeros(len(self.cavities))
+        self._target = np.zeros(len(self.cavities))
+        self.pressures = np.zeros(len(self.cavities))
+        self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
+        self.last_solve = None
+
+    def actuate(self, command: np.ndarray) -> None:
+        """Target volume growths (K,) m³, clipped to [0, volume_max]."""
+        command = np.asarray(command, dtype=float)
+        if command.shape != self._target.shape:
+            raise ValueError(f"command must have shape {self._target.shape}, got {command.shape}")
+        if not np.isfinite(command).all():
+            raise ValueError(f"command must be finite, got {command}")
+        self._target = np.clip(command, 0.0, self._high)
+
+    @property
+    def commanded_volumes(self) -> np.ndarray:
+        """(K,) volume growths the cavities are held at this step, m³ (ramped)."""
+        return self._commanded.copy()
+
+    def volume_growth(self) -> np.ndarray:
+        """(K,) achieved volume growth V(x) − V_rest of each cavity, m³."""
+        x = self.fem.positions
+        return np.array([c.volume(x) for c in self.cavities]) - self.rest_volumes
+
+    def step(self, n: int = 1) -> None:
+        try:
+            for _ in range(n):
+                self._substep()
+        except (FEMDiverged, ContactNotConverged, ActiveSetNotConverged) as err:
+            raise SimulationDiverged(str(err)) from err
+
+    def _substep(self) -> None:
+        h = self.dt
+        self._commanded += np.clip(self._target - self._commanded, -self._rate * h, self._rate * h)
+        x, v = self.fem.positions, self.fem.velocities
+        A, b = self.fem.linearize_step()
+        predicted = x + h * v
+        gradients, errors = [], []
+        for c, cavity in enumerate(self.cavities):
+            gradients.append((cavity.nodes, cavity.gradient(predicted)))
+            errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(predicted))
+        gaps = self.contact.gaps(predicted[self._contact_nodes])
+        candidates = self._contact_nodes[gaps < self.margin]
+        result = self.contact.solve(A, b, x, v, h, candidates, gradients, np.array(errors))
+        self.last_solve = result
+        self.pressures = result.pressures.copy()
+        self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
+        self.contact_impulses[candidates] = result.impulses
+        self.fem.finish_step(velocity_change=result.velocity_change)
+
+    def skeleton_points(self) -> np.ndarray:
+        return self._map(self._state_map, self.fem.positions)
+
+    def surface_vertices(self) -> np.ndarray:
+        return self._map(self._surface_map, self.fem.positions)
+
+    def object_pose(self, name: str) -> np.ndarray:
+        raise KeyError(f"no object {name!r}: the {self.design.name} scene has no objects")
+
+    def set_object_pose(self, name: str, pose: np.ndarray) -> None:
+        raise KeyError(f"no object {name!r}: the {self.design.name} scene has no objects")
+
+    def close(self) -> None:
+        """Nothing to release: numpy and scipy objects are freed with the object."""
+
+    # Pickling: rebuild mesh and solver from the design, carry the state over.
+    def __getstate__(self) -> dict:
+        return {
+            "args": (self.design, self.scene, self.dt),
+            "options": self._options,
+            "fem": (self.fem.positions.copy(), self.fem.velocities.copy(), self.fem.time),
+            "warm": self.contact.warm_state(),
+            "robot": {
+                "_commanded": self._commanded.copy(),
+                "_target": self._target.copy(),
+                "pressures": self.pressures.copy(),
+                "contact_impulses": self.contact_impulses.copy(),
+            },
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(*state["args"], **state["options"])
+        positions, velocities, time = state["fem"]
+        self.fem.set_state(positions, velocities)
+        self.fem._time = time
+        self.contact.set_warm_state(*state["warm"])
+        self.__dict__.update(state["robot"])
