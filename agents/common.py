@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,11 +20,23 @@ from softproxy_bench.evaluation import (
     markdown_table,
 )
 
-__all__ = ["EVAL_EPISODES", "EVAL_SEED", "Curve", "finish"]
+__all__ = [
+    "EVAL_EPISODES",
+    "EVAL_SEED",
+    "VALIDATION_SEED",
+    "Curve",
+    "Demonstrations",
+    "Validator",
+    "demonstrations",
+    "finish",
+]
 
 #: Held-out evaluation: seeds far from the training seeds (which seed only the first reset).
 EVAL_SEED = 10_000
 EVAL_EPISODES = 50
+#: Model selection during training: seeds disjoint from the held-out ones (and from the
+#: warm start's, 100 000 +).
+VALIDATION_SEED = 20_000
 CURVE_COLUMNS = (
     "timesteps",
     "wall_s",
@@ -32,6 +45,109 @@ CURVE_COLUMNS = (
     "success_rate",
     "mean_final_distance",
 )
+
+
+@dataclass
+class Demonstrations:
+    """Teacher rollouts for a warm start: per step obs (N, D), the teacher's action (N, A)
+    and the discounted return from that step (N,), plus the rollouts' success rate."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    returns: np.ndarray
+    success_rate: float
+    steps: int
+
+
+def demonstrations(
+    env_id: str,
+    backend: str | None,
+    env_kwargs: dict[str, Any] | None,
+    episodes: int,
+    seed: int,
+    gamma: float,
+    noise: float = 0.0,
+    student: Any = None,
+) -> Demonstrations:
+    """Roll out the robot's scripted heuristic (:data:`~.scripted.SCRIPTED`) for behaviour
+    cloning; the labels are always the teacher's actions. Every other episode executes them
+    plus Gaussian noise of std ``noise`` (DART: the states cover the teacher's recoveries);
+    with a ``student`` policy, the student's actions are executed instead (DAgger: the
+    states are the student's own). Seeds ``seed + i``; keep them away from
+    :data:`EVAL_SEED`."""
+    from softproxy_bench.agents.scripted import SCRIPTED
+
+    env = make_env(env_id, backend, env_kwargs)
+    teacher = SCRIPTED[env.unwrapped.task.robot](env)
+    rng = np.random.default_rng(seed)
+    all_obs, all_actions, all_returns, successes = [], [], [], []
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            teacher.reset(seed + i)
+            sigma = noise if i % 2 else 0.0
+            rewards = []
+            while True:
+                action = teacher(obs)
+                all_obs.append(obs)
+                all_actions.append(action)
+                if student is not None:
+                    action = student(obs)
+                action = action + sigma * rng.standard_normal(action.shape)
+                obs, reward, terminated, truncated, info = env.step(
+                    np.clip(action, -1.0, 1.0).astype(np.float32)
+                )
+                rewards.append(float(reward))
+                if terminated or truncated:
+                    break
+            ret, returns = 0.0, []
+            for r in reversed(rewards):
+                ret = r + gamma * ret
+                returns.append(ret)
+            all_returns.extend(reversed(returns))
+            successes.append(bool(info.get("is_success", False)))
+    finally:
+        env.close()
+    return Demonstrations(
+        np.asarray(all_obs, np.float32),
+        np.asarray(all_actions, np.float32),
+        np.asarray(all_returns, np.float32),
+        float(np.mean(successes)),
+        len(all_obs),
+    )
+
+
+class Validator:
+    """Keeps the best policy seen during training by its score on ``episodes`` validation
+    goals (seeds :data:`VALIDATION_SEED` …): success rate, then mean final distance. The
+    held-out goals (:data:`EVAL_SEED`) stay unseen until the final evaluation."""
+
+    def __init__(
+        self, env_id: str, backend: str | None, env_kwargs: dict[str, Any] | None, episodes: int
+    ) -> None:
+        self.env = make_env(env_id, backend, env_kwargs)
+        self.episodes = episodes
+        self.best: Any = None
+        self.best_score = (-np.inf, -np.inf)
+        self.best_timesteps = -1
+        self.history: list[tuple[int, float, float]] = []
+
+    def __call__(self, policy: Any, timesteps: int) -> tuple[float, float]:
+        result = evaluate(self.env, policy, self.episodes, VALIDATION_SEED)
+        score = (result.success_rate, -result.mean_final_distance)
+        self.history.append((int(timesteps), *score))
+        if score > self.best_score:
+            self.best, self.best_score, self.best_timesteps = policy, score, int(timesteps)
+        print(
+            f"validation at {timesteps} steps: {100 * score[0]:.0f} % success, "
+            f"{-1000 * score[1]:.1f} mm (best {100 * self.best_score[0]:.0f} % "
+            f"at {self.best_timesteps})",
+            flush=True,
+        )
+        return score
+
+    def close(self) -> None:
+        self.env.close()
 
 
 class Curve:

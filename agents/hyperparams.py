@@ -25,32 +25,55 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
             "clip_range": 0.2,
             "ent_coef": 0.0,
             "max_grad_norm": 0.5,
+            "target_kl": None,  # stop an update's epochs beyond this KL
             "net_arch": [128, 128],
             "activation": "tanh",
             "log_std_init": -0.5,
             "norm_reward": True,
             "clip_obs": 10.0,
             "checkpoint_every": 50_000,  # env steps
+            # Warm start by behaviour cloning of the robot's scripted heuristic (0: none).
+            "bc_episodes": 0,
+            "bc_epochs": 100,
+            "bc_noise": 0.005,  # action noise in every other teacher episode
+            "bc_dagger_rounds": 0,  # then rounds of student rollouts labelled by the teacher
+            # Keep the best policy on validation goals (common.VALIDATION_SEED; 0: the last).
+            "val_episodes": 0,
+            "val_every": 10_000,  # env steps
         },
         # 20-step episodes of 0.3 s: a shorter horizon than the default, small steps.
+        # 20-step episodes of 0.3 s: a short horizon. The proxy's 4.2 g cube is flung by
+        # command noise of 1 % of the base range, so exploration from scratch throws it away:
+        # PPO starts from a behaviour clone of the scripted push (DAgger) and fine-tunes it
+        # with a small action noise (σ = e^-5.5 ≈ 0.004) and small steps.
         "Trunk": {
-            "n_envs": 4,
-            "timesteps": 300_000,
-            "n_steps": 128,
+            "n_envs": 2,
+            "timesteps": 100_000,
+            "n_steps": 256,
             "batch_size": 128,
-            "n_epochs": 10,
-            "learning_rate": 3e-4,
+            "n_epochs": 5,
+            # Adam moves the weights by ~lr per step whatever the gradient's scale, and at
+            # σ ≈ 0.004 a step of 1e-4 already moves the mean by several σ: the clone was
+            # undone within 5 updates. A small lr and a KL stop keep PPO's trust region.
+            "learning_rate": 1e-5,
             "gamma": 0.95,
             "gae_lambda": 0.95,
-            "clip_range": 0.2,
+            "clip_range": 0.1,
             "ent_coef": 0.0,
             "max_grad_norm": 0.5,
+            "target_kl": 0.02,
             "net_arch": [128, 128],
             "activation": "tanh",
-            "log_std_init": -1.0,
-            "norm_reward": True,
+            "log_std_init": -5.5,
+            "norm_reward": False,  # the zero-based reward is bounded (see CubePush)
             "clip_obs": 10.0,
             "checkpoint_every": 50_000,
+            "bc_episodes": 200,
+            "bc_epochs": 100,
+            "bc_noise": 0.005,
+            "bc_dagger_rounds": 2,
+            "val_episodes": 50,
+            "val_every": 10_000,
         },
     },
     "rsl-ppo": {

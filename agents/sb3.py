@@ -23,7 +23,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 from softproxy_bench.agents import hyperparams
-from softproxy_bench.agents.common import Curve, finish
+from softproxy_bench.agents.common import (
+    Curve,
+    Demonstrations,
+    Validator,
+    demonstrations,
+    finish,
+)
 from softproxy_bench.agents.mlp import MLPPolicy, ShippedPolicies, save_policy
 
 from softproxy_bench.evaluation import make_env
@@ -40,7 +46,7 @@ def export_policy(model: Any, vec_normalize: Any) -> MLPPolicy:
     layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, nn.Linear)]
     layers.append(model.policy.action_net)
     activation = {nn.Tanh: "tanh", nn.ReLU: "relu", nn.ELU: "elu"}[model.policy.activation_fn]
-    mean, var = vec_normalize.obs_rms.mean, vec_normalize.obs_rms.var
+    mean, var = vec_normalize.obs_rms.mean.copy(), vec_normalize.obs_rms.var.copy()
     return MLPPolicy(
         [layer.weight.detach().cpu().numpy() for layer in layers],
         [layer.bias.detach().cpu().numpy() for layer in layers],
@@ -52,7 +58,103 @@ def export_policy(model: Any, vec_normalize: Any) -> MLPPolicy:
     )
 
 
-def _callback(curve: Curve, checkpoint_dir: Path, save_freq: int) -> Any:
+def warm_start(
+    model: Any,
+    vec_normalize: Any,
+    demos: Demonstrations,
+    epochs: int,
+    seed: int = 0,
+    set_statistics: bool = True,
+) -> dict[str, float]:
+    """Behaviour cloning before PPO: the policy mean regressed on the teacher's actions and
+    the value on the discounted returns (MSE, Adam), and with ``set_statistics`` the
+    observation statistics taken from the demonstrations. Returns the final losses."""
+    import torch
+
+    rms = vec_normalize.obs_rms
+    if set_statistics:
+        rms.mean = demos.obs.mean(axis=0).astype(np.float64)
+        # A floor of (1 mm)²: coordinates that never moved in the demonstrations (the
+        # cube's height) must not be blown up to the clip range by PPO's exploration.
+        rms.var = np.maximum(demos.obs.var(axis=0).astype(np.float64), 1e-6)
+        rms.count = float(len(demos.obs))
+    obs = torch.as_tensor(vec_normalize.normalize_obs(demos.obs), dtype=torch.float32)
+    actions = torch.as_tensor(demos.actions)
+    returns = torch.as_tensor(demos.returns)[:, None]
+    policy = model.policy
+    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    generator = torch.Generator().manual_seed(seed)
+    mse = torch.nn.functional.mse_loss
+    for _ in range(epochs):
+        for idx in torch.randperm(len(obs), generator=generator).split(256):
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(obs[idx]))
+            value = policy.value_net(policy.mlp_extractor.forward_critic(obs[idx]))
+            action_loss = mse(mean, actions[idx])
+            value_loss = mse(value, returns[idx])
+            optimizer.zero_grad()
+            (action_loss + value_loss).backward()
+            optimizer.step()
+    return {"action_mse": action_loss.item(), "value_mse": value_loss.item()}
+
+
+def _warm_start_rounds(
+    model: Any,
+    venv: Any,
+    hp: dict[str, Any],
+    env_id: str,
+    backend: str | None,
+    env_kwargs: dict[str, Any] | None,
+    seed: int,
+    validator: Validator | None = None,
+) -> int:
+    """Behaviour cloning of the scripted heuristic, then ``bc_dagger_rounds`` DAgger rounds
+    (the student drives, the teacher labels, the data is aggregated). With a validator, the
+    round that validates best is restored. Returns the env steps spent."""
+    import copy
+
+    steps, data, best = 0, [], None
+    for round_ in range(1 + hp["bc_dagger_rounds"]):
+        student = export_policy(model, venv) if round_ else None
+        demos = demonstrations(
+            env_id,
+            backend,
+            env_kwargs,
+            hp["bc_episodes"],
+            seed=100_000 + 1000 * seed + hp["bc_episodes"] * round_,
+            gamma=hp["gamma"],
+            noise=hp["bc_noise"],
+            student=student,
+        )
+        steps += demos.steps
+        data.append(demos)
+        merged = Demonstrations(
+            *(np.concatenate([getattr(d, k) for d in data]) for k in ("obs", "actions", "returns")),
+            demos.success_rate,
+            sum(d.steps for d in data),
+        )
+        losses = warm_start(model, venv, merged, hp["bc_epochs"], seed, set_statistics=not round_)
+        who = "student" if round_ else "teacher"
+        print(
+            f"warm start round {round_}: {demos.steps} steps, {who} "
+            f"{100 * demos.success_rate:.0f} % success; {merged.steps} samples, {losses}"
+        )
+        if validator is not None:
+            before = validator.best_score
+            validator(export_policy(model, venv), 0)
+            if validator.best_score > before:
+                best = copy.deepcopy(model.policy.state_dict())
+    if best is not None:
+        model.policy.load_state_dict(best)
+    return steps
+
+
+def _callback(
+    curve: Curve,
+    checkpoint_dir: Path,
+    save_freq: int,
+    validator: Validator | None = None,
+    validate_every: int = 0,
+) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
     class CurveCallback(BaseCallback):
@@ -67,6 +169,11 @@ def _callback(curve: Curve, checkpoint_dir: Path, save_freq: int) -> Any:
             return True
 
         def _on_rollout_end(self) -> None:
+            if validator is not None and (
+                self.num_timesteps // validate_every > validator.history[-1][0] // validate_every
+            ):
+                policy = export_policy(self.model, self.model.get_vec_normalize_env())
+                validator(policy, self.num_timesteps)
             means = curve.log(self.num_timesteps)
             if np.isfinite(means["mean_final_distance"]):
                 self.logger.record("rollout/final_distance", means["mean_final_distance"])
@@ -113,6 +220,7 @@ class SB3PPO(ShippedPolicies):
         robot = probe.unwrapped.task.robot
         probe.close()
         hp = hyperparams.defaults(NAME, robot, timesteps=timesteps, n_envs=n_envs, **overrides)
+        start = time.perf_counter()  # wall time includes the warm start
         torch.set_num_threads(1)  # the env workers need the cores more than the small MLP
         factory = functools.partial(make_env, env_id, backend, env_kwargs)
         vec_cls = SubprocVecEnv if hp["n_envs"] > 1 else DummyVecEnv
@@ -137,6 +245,7 @@ class SB3PPO(ShippedPolicies):
             clip_range=hp["clip_range"],
             ent_coef=hp["ent_coef"],
             max_grad_norm=hp["max_grad_norm"],
+            target_kl=hp["target_kl"],
             policy_kwargs={
                 "net_arch": {"pi": hp["net_arch"], "vf": hp["net_arch"]},
                 "activation_fn": activation,
@@ -147,23 +256,43 @@ class SB3PPO(ShippedPolicies):
             device="cpu",
             verbose=0,
         )
+        validator = None
+        if hp["val_episodes"]:
+            validator = Validator(env_id, backend, env_kwargs, hp["val_episodes"])
+        teacher_steps = 0
+        if hp["bc_episodes"]:
+            teacher_steps = _warm_start_rounds(
+                model, venv, hp, env_id, backend, env_kwargs, seed, validator
+            )
+            # Freeze the observation statistics: drifting ones would move every input of the
+            # cloned policy (and undo it within a few PPO updates).
+            venv.training = False
+        if validator is not None and not validator.history:
+            validator(export_policy(model, venv), 0)
         curve = Curve(out / "curve.csv")
         save_freq = max(hp["checkpoint_every"] // hp["n_envs"], 1)
-        start = time.perf_counter()
         try:
             model.learn(
                 hp["timesteps"],
-                callback=_callback(curve, out / "checkpoints", save_freq),
+                callback=_callback(
+                    curve, out / "checkpoints", save_freq, validator, hp["val_every"]
+                ),
                 progress_bar=progress,
                 tb_log_name="ppo",
             )
+            if validator is not None:
+                validator(export_policy(model, venv), model.num_timesteps)
         finally:
             curve.close()
             venv.close()
+            if validator is not None:
+                validator.close()
         wall = time.perf_counter() - start
         model.save(out / "model.zip")
         venv.save(str(out / "vecnormalize.pkl"))
-        policy = export_policy(model, venv)
+        policy = export_policy(model, venv) if validator is None else validator.best
+        if validator is not None:
+            hp["selected_at_timesteps"] = validator.best_timesteps
         path = save_policy(policy, out / "policy.npz")
         finish(
             policy,
@@ -172,7 +301,7 @@ class SB3PPO(ShippedPolicies):
             env_id=env_id,
             backend=backend,
             env_kwargs=env_kwargs,
-            timesteps=model.num_timesteps,
+            timesteps=model.num_timesteps + teacher_steps,
             seed=seed,
             wall_time_s=wall,
             hyperparameters=hp,

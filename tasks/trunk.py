@@ -202,9 +202,17 @@ class CubePush(Task):
     neutral fibre (48, m), the cube centre (3, m), the goal (x, z) (2, m).
 
     ## Rewards
-    ``reward_distance = 0.7 (d₀ − d)/d₀`` with d the cube–goal distance in x–z and d₀ its
-    value at reset; ``reward_contact = 0.3 min(1, 0.05 m / d_face)`` with d_face the
-    distance from the trunk to the centre of the cube face opposite the goal.
+    Zero-based, so that ending an episode early by success is never a loss. With d the
+    cube–goal distance in x–z, d₀ its value at reset and Φ(d) = −min(d, d₀)/d₀:
+
+    - ``reward_distance = Φ(d) − Φ(d_prev)``, the progress of this step; it sums over an
+      episode to 1 − min(d_end, d₀)/d₀ ∈ [0, 1]: a cube pushed away (or flung, which
+      command noise of a millimetre can do to the 4.2 g cube) scores as if left alone, so
+      trying is never worse than not touching it;
+    - ``reward_contact = 0.3 (c − c_prev)``, c = min(1, 0.05 m / d_face) with d_face the
+      distance from the trunk to the centre of the cube face opposite the goal: a
+      potential-based shaping term that rewards moving the trunk up to that face;
+    - ``reward_success = success_bonus`` (default 1) on the step that reaches success.
 
     ## Starting State
     Trunk straight at rest, cube at (0.100, −0.015, 0.045) m (or uniform in
@@ -223,11 +231,14 @@ class CubePush(Task):
     | ``random_cube_start`` | False | draw the cube start |
     | ``cube_x_range``, ``cube_z_range`` | (0.08, 0.12), (0.04, 0.05) | cube start ranges, m |
     | ``success_distance`` | 0.008 | success threshold, m |
+    | ``success_bonus`` | 1.0 | ``reward_success`` on the step that succeeds |
     | ``floor_friction`` | 0.3 | cube–floor Coulomb coefficient (see module docstring) |
     | ``n_segments`` | 8 | proxy segments per beam |
 
     ## Version History
-    - v0: initial release.
+    - v0: initial release. (Before the success bonus, the reward was the dense
+      ``0.7 (d₀ − d)/d₀ + 0.3 c`` per step: positive on every step, so terminating on
+      success lost the agent its future reward and PPO learned to leave the cube alone.)
     """
 
     robot: ClassVar[str] = "Trunk"
@@ -242,6 +253,7 @@ class CubePush(Task):
         cube_x_range: tuple[float, float] = (0.08, 0.12),
         cube_z_range: tuple[float, float] = (0.04, 0.05),
         success_distance: float = 0.008,
+        success_bonus: float = 1.0,
         floor_friction: float = 0.3,
         n_segments: int = 8,
     ) -> None:
@@ -253,8 +265,10 @@ class CubePush(Task):
         self.cube_x_range = cube_x_range
         self.cube_z_range = cube_z_range
         self.success_distance = success_distance
+        self.success_bonus = success_bonus
         self.goal = np.array([np.mean(goal_x_range), np.mean(goal_z_range)])
         self.initial_distance = 1.0
+        self._last_potentials = (0.0, 0.0)  # (distance, contact) at the previous step
 
     # Spaces and commands ---------------------------------------------------------------
     def action_space(self, fidelity: Fidelity) -> gym.spaces.Box:
@@ -283,6 +297,7 @@ class CubePush(Task):
             sim.set_object_pose("cube", pose)
         self.goal = np.array([rng.uniform(*self.goal_x_range), rng.uniform(*self.goal_z_range)])
         self.initial_distance = max(self._distance(sim), 1e-6)
+        self._last_potentials = self._potentials(sim)
 
     def _distance(self, sim: Simulation) -> float:
         pose = sim.object_pose("cube")
@@ -307,14 +322,23 @@ class CubePush(Task):
         face = min(range(4), key=lambda i: normals[i] @ to_goal)
         return pose[:3] + extents[face] * normals[face]
 
-    def reward_terms(self, sim: Simulation) -> dict[str, float]:
+    def _potentials(self, sim: Simulation) -> tuple[float, float]:
+        """(Φ(d), c): the distance and contact potentials of the reward (see the class)."""
         pose = sim.object_pose("cube")
         d = float(np.hypot(pose[0] - self.goal[0], pose[2] - self.goal[1]))
         face = self._push_face_centre(pose)
         d_face = float(np.sqrt(np.min(np.sum((sim.skeleton_points() - face) ** 2, axis=1))))
+        d0 = self.initial_distance
+        return -min(d, d0) / d0, min(1.0, 0.05 / max(d_face, 1e-9))
+
+    def reward_terms(self, sim: Simulation) -> dict[str, float]:
+        distance, contact = self._potentials(sim)
+        last_distance, last_contact = self._last_potentials
+        self._last_potentials = (distance, contact)
         return {
-            "reward_distance": 0.7 * (self.initial_distance - d) / self.initial_distance,
-            "reward_contact": 0.3 * min(1.0, 0.05 / max(d_face, 1e-9)),
+            "reward_distance": distance - last_distance,
+            "reward_contact": 0.3 * (contact - last_contact),
+            "reward_success": self.success_bonus if self.success(sim) else 0.0,
         }
 
     def success(self, sim: Simulation) -> bool:
