@@ -12,7 +12,7 @@ import pytest
 from analytical import ARC_CASES, arc
 from softproxy_bench.backends.mujoco import MujocoProxy
 from softproxy_bench.backends.pybullet import PybulletParams, PybulletProxy
-from softproxy_bench.tasks.multigait import multigait_design
+from softproxy_bench.tasks.multigait import GAIT, WalkForward, multigait_design, multigait_scene
 from softproxy_bench.tasks.trunk import LENGTH, trunk_design, trunk_scene
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
@@ -243,17 +243,126 @@ def test_create_close_cycles_leak_no_clients():
     assert max(sim._client, sim._shadow) <= 1
 
 
-# The Multigait: floating, branched, rectangular sections. Built and exact without contact;
-# not offered on the floor yet (PybulletProxy.supports, the module docstring).
-def test_multigait_is_built_but_not_offered():
+# The Multigait: floating, branched, rectangular sections; its floor contacts are solved
+# with the implicit springs (the module docstring).
+def test_multigait_is_built_and_offered():
     design = multigait_design()
-    assert not PybulletProxy.supports(design) and PybulletProxy.supports(trunk_design())
+    assert PybulletProxy.supports(design) and PybulletProxy.supports(trunk_design())
     sim = PybulletProxy(design, WEIGHTLESS)
     positions, rotations = sim.frames()
     np.testing.assert_allclose(positions, sim._skeleton.positions, atol=1e-8)
     np.testing.assert_allclose(rotations, sim._skeleton.rotations, atol=1e-6)
     assert len(sim._joints) == 2 * 25 and sim._nb == 6  # the first segment is the free base
     sim.close()
+
+
+def test_multigait_contact_jacobian_is_pybullets():
+    """The floor spheres' contact-point Jacobian (base [ω, v] in its frame, then the
+    joints) is pybullet's own (``calculateJacobian``, which works in the base frame),
+    rotated to world, to 1e-7 — in a curled, tilted pose on the floor."""
+    sim = PybulletProxy(multigait_design(), multigait_scene())
+    sim.actuate(np.array([21.9, 21.9, 41.7, 41.7, 0.0, 0.0]))
+    sim.step(25)
+    kw, body, model = sim._kw, sim._model.body, sim._model
+    q = [s[0] for s in pybullet.getJointStates(body, sim._joints, **kw)]
+    com, quat = pybullet.getBasePositionAndOrientation(body, **kw)
+    rotation = np.array(pybullet.getMatrixFromQuaternion(quat)).reshape(3, 3)
+    points, gaps, jac = sim._sphere_contacts(com, rotation)
+    assert len(points) == 30 and (gaps < 1e-3).sum() < 30  # legs lifted off the floor
+    for s in range(len(points)):
+        link = int(model.sphere_links[s])
+        if link < 0:
+            frame_position, frame_quat = com, quat
+        else:
+            frame_position, frame_quat = pybullet.getLinkState(
+                body, link, computeForwardKinematics=1, **kw
+            )[4:6]
+        frame = np.array(pybullet.getMatrixFromQuaternion(frame_quat)).reshape(3, 3)
+        local = frame.T @ (points[s] - np.array(frame_position))
+        linear, _ = pybullet.calculateJacobian(
+            body, link, local.tolist(), q, [0.0] * len(q), [0.0] * len(q), **kw
+        )
+        world = sim._basis.T @ jac[s]  # back from (normal, tangents) rows
+        np.testing.assert_allclose(world, rotation @ np.array(linear), atol=1e-7)
+    sim.close()
+
+
+def test_multigait_rests_on_the_floor():
+    """Flat on the floor under gravity it settles a few µm into it (the soft contacts of
+    ``contact_softness``; measured 4–14 µm, MuJoCo's 9–25 µm) and stays put (measured: 2 µm
+    in the first second, 0.3 µm in the next; MuJoCo's 0.01 µm)."""
+    sim = PybulletProxy(multigait_design(), multigait_scene())
+    rest = sim.skeleton_points()
+    sim.step(100)
+    settled = sim.skeleton_points()
+    sink = rest[:, 2] - settled[:, 2]
+    assert np.all((sink > 1e-6) & (sink < 5e-5)), sink
+    np.testing.assert_allclose(settled[:, :2], rest[:, :2], atol=1e-5)
+    sim.step(100)
+    np.testing.assert_allclose(sim.skeleton_points(), settled, atol=1e-6)
+    sim.close()
+
+
+def multigait_trajectory(backend: str, sequence=GAIT, steps: int = 12, **kwargs):
+    """State points after reset and after each of ``steps`` env steps of ``sequence``, and
+    the forward distance walked (m)."""
+    env = gym.make("Multigait-Proxy-v0", backend=backend, max_episode_steps=steps, **kwargs)
+    env.reset(seed=0)
+    sim = env.unwrapped.simulation
+    points = [sim.skeleton_points().copy()]
+    for k in range(steps):
+        *_, info = env.step(np.asarray(sequence[k % len(sequence)], dtype=np.float32))
+        points.append(sim.skeleton_points().copy())
+    env.close()
+    return np.array(points), info["forward_distance"]
+
+
+def test_multigait_gait_agrees_with_mujoco():
+    """ROBOTS.md's gait, 12 env steps (7.2 s): the state points of the MuJoCo and pybullet
+    proxies within 5 % of the robot's length (0.136 m), mean over time and points.
+
+    Measured at dt = 0.01 s: 0.13 % mean, 0.36 % at the worst point and step (0.23 % and
+    0.59 % at dt = 0.02 s, 0.32 % and 0.78 % at 0.03 s); with hard contacts
+    (``contact_softness`` 0) 0.39 % and 1.1 %.
+    """
+    mujoco, _ = multigait_trajectory("mujoco")
+    pybullet_, _ = multigait_trajectory("pybullet")
+    error = np.linalg.norm(mujoco - pybullet_, axis=2)
+    length = WalkForward.characteristic_length
+    assert error.mean() < 0.05 * length, f"mean error {error.mean() / length:.2%}"
+    assert error.max() < 0.05 * length, f"worst error {error.max() / length:.2%}"
+
+
+def test_multigait_walks_forward_by_friction():
+    """On pybullet too the gait walks forward, played backward it goes less far, and
+    without friction it makes no net progress (< 10 %).
+
+    Measured (MuJoCo in brackets): 1.20 mm (1.48), reversed −0.94 mm (−1.41), μ = 0
+    −0.013 mm (−0.012).
+    """
+    _, forward = multigait_trajectory("pybullet")
+    assert forward > 5e-4, f"walked {forward * 1e3:.2f} mm"
+    _, backward = multigait_trajectory("pybullet", GAIT[::-1])
+    assert backward < forward
+    _, slipping = multigait_trajectory("pybullet", friction=0.0)
+    assert abs(slipping) < 0.1 * forward
+
+
+def test_multigait_is_deterministic():
+    """Two envs under one seed, and a reset one, give the same trajectory bit for bit."""
+    first, _ = multigait_trajectory("pybullet", steps=3)
+    second, _ = multigait_trajectory("pybullet", steps=3)
+    np.testing.assert_array_equal(first, second)
+    env = gym.make("Multigait-Proxy-v0", backend="pybullet")
+    for _ in range(2):
+        env.reset(seed=1)
+        sim = env.unwrapped.simulation
+        points = []
+        for k in range(3):
+            env.step(np.asarray(GAIT[k], dtype=np.float32))
+            points.append(sim.skeleton_points().copy())
+        np.testing.assert_array_equal(points, first[1:])
+    env.close()
 
 
 def _settle_multigait(command):

@@ -17,10 +17,10 @@ clients, so two proxies in one process never share state):
   unit curvature k·w·(n · a) over the shares of each beam (n = t × toward, a the hinge's
   world axis), as MuJoCo's tendon coefficients. The base follows the rate-limited ramp
   with the same servo (``base_kp``, ``base_kv``, velocity feed-forward).
-- Contact geometry of a floating design as MuJoCo's: the floor meets one sphere per
-  frame (on the massless hinge link, whose turning leaves it in place; a free tip's end
-  sphere and the floating base's capsule ride welded massless links), the objects meet
-  the capsules. The Trunk's capsules meet floor and objects, as calibrated.
+- Contact geometry as MuJoCo's for a floating design: the floor meets one sphere per
+  frame (at each segment's start, at a free tip's end), solved with the springs (below);
+  objects meet the capsules through pybullet. The Trunk's capsules meet floor and objects
+  in pybullet, as calibrated.
 - pybullet multiplies friction coefficients: floor and objects get √μ_o, the robot
   μ_robot / √μ_o (μ_o the smallest object coefficient), so robot–object is μ_robot,
   object–floor μ_o and robot–floor μ_robot (the larger, as MuJoCo takes it).
@@ -56,18 +56,37 @@ the armed body take that Δv is one inverse-dynamics call on it: free motion is
 unchanged to round-off. With it the same floor presses and drags stay under 6 mm of
 penetration and 8 rad/s.
 
-Floating designs (the Multigait): not offered yet (``supports``). The free base's six
+Floating designs (the Multigait): floor contacts in the spring solve. The free base's six
 dofs enter the same implicit solve (pybullet's mass matrix is [ω, v, joints] in the base
-frame, its inverse dynamics returns [F, M, τ]); in free flight pybullet then gives the
-joints' Δv to 1e-13 and the weightless arcs to 1e-4 m of MuJoCo's. On the floor it fails:
-without armature the solve predicts the springs relaxing into the floor, contact then
-stops that motion and the step's hCΔv is lost — a curled leg stays flat (M(M+H)⁻¹ ≈ 0.1
-of the spring force reaches the contact); link armature, right for the clamped Trunk,
-also loads the free base's rotation 30–300× (its joint-space A is not H) and the body
-rose 5 mm on curled rear legs where MuJoCo's rises 2 (gait: 22 % of the length apart);
-feeding the last step's contact force back into the solve kicks the gram-light distal
-links at every contact change (diverged in 0.5 s). What it needs: the implicit inertia
-M + H in pybullet's contact solve, or the contacts in the implicit solve.
+frame, its inverse dynamics returns [F, M, τ]; in free flight pybullet then gives the
+joints' Δv to 1e-13). On the floor, pybullet's contact solver cannot take part: it sees
+M, not A = M + hC + θh²K, so it cancels the spring torques (a curled leg stayed flat), and
+the link armature that fixes this for the clamped Trunk loads the free base's rotation
+30–300× (the gait ended 22 % of the length from MuJoCo's). The frame spheres are
+therefore no pybullet shapes; each engine step (:meth:`PybulletProxy._floor_contacts`)
+takes the spheres near the floor, their contact points' Jacobian J (one link-state
+call: joint axes and origins, the base's [ω, v]) and solves, with the step's Cholesky
+factor of A, the contact problem on W = J A⁻¹ Jᵀ — the springs, dampers and free base
+are in the inertia the contacts meet, as in MuJoCo, where the contacts see the joints'
+armature c·dt. The impulses are MuJoCo's pyramidal cone (edges n ± μ t, nonnegative
+weights; μ = 0 normal only) regularized as MuJoCo's soft contacts (``contact_softness``,
+``contact_time``), one NNLS solve. pybullet then steps with the contact forces applied
+at their points and joint torques M Δv/h + b − Jᵀλ/h, which gives that Δv (the base's
+share of the contact term is exactly Jᵀλ, since A and M differ in the joints only).
+Why not the alternatives, measured on the Multigait at dt = 0.01 s:
+
+- pybullet's POSITION_CONTROL motors are hard velocity constraints (btMultiBodyJointMotor:
+  target joint velocity kp·(q* − q)/dt + v + kd·(v* − v), no constraint mixing): a hinge
+  under 1e-3 N·m deflects < 1e-13 rad whatever kp (1e-3 … 0.1) — no gain stands for a
+  stiffness E·I/ℓ, and the Multigait's legs must yield to its weight.
+- Explicit spring–dampers need h < 2/λmax(M⁻¹C) = 1.1 µs (the connectors' in-plane
+  damping on gram links; h < 0.33 ms for the stiffness alone): 9 000 substeps per 0.01 s.
+
+Agreement with MuJoCo on the gait (12 env steps, 20 state points): 0.13 % of the length
+mean, 0.36 % worst (dt = 0.01 s); walked 1.20 mm against MuJoCo's 1.48 mm, the reversed
+gait −0.94 mm (MuJoCo −1.41), μ = 0: −0.013 mm (−0.012). Objects touching a floating
+design's capsules meet it through pybullet's solver, which sees M alone (the Multigait
+has none).
 
 Known differences from MuJoCo: its contacts are soft and these are not, so dragging the
 trunk over the floor at full base speed differs most (random actions: 0.7–2.2 % of the
@@ -84,11 +103,14 @@ import tempfile
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
+from scipy.linalg import solve_triangular as _solve_triangular
+from scipy.linalg.lapack import dpotrf as _dpotrf
+from scipy.linalg.lapack import dpotrs as _dpotrs
+from scipy.optimize import nnls as _nnls
 
 from softproxy_bench.design import Beam, RobotDesign, Scene
 from softproxy_bench.simulation import SimulationDiverged
-from softproxy_bench.skeleton import Skeleton, SkinnedProxy
+from softproxy_bench.skeleton import Skeleton, SkinnedProxy, orthonormal_frame
 
 
 def _import_pybullet():
@@ -126,6 +148,8 @@ _motor_array = pybullet.setJointMotorControlArray
 _step = pybullet.stepSimulation
 _base_pose = pybullet.getBasePositionAndOrientation
 _base_velocity = pybullet.getBaseVelocity
+_link_states = pybullet.getLinkStates
+_external_force = pybullet.applyExternalForce
 
 # Collision bits, as on MuJoCo: the floor meets the objects and the robot's frame spheres;
 # objects meet everything but the spheres; the robot's capsules meet objects only.
@@ -138,6 +162,9 @@ HINGE_INERTIA = 1e-12  # kg·m², its inertia
 SOLVER_RESIDUAL = 1e-12
 FLOOR_HALF_WIDTH = 2 * 10.0  # m, the floor slab (beyond the divergence box)
 MAX_POSITION = 10.0  # m: a state point farther than this from the origin has diverged
+# The floor contacts' regularization is at least this (relative): resting on 30 spheres the
+# body is statically indeterminate and the contact problem otherwise singular.
+MIN_SOFTNESS = 1e-6
 MAX_JOINT_VELOCITY = 1e3  # rad/s, m/s: faster is divergence (pybullet would clamp at 100)
 
 
@@ -157,6 +184,16 @@ class PybulletParams:
             contact solver, in units of its joint's implicit terms hC + θh²K; 0 turns
             it off (and the shadow client with it). A floating design carries none
             (see :func:`armature`).
+        contact_time: a floating design's floor contacts (solved with the springs, see
+            the module docstring) remove a penetration at this time constant, s (MuJoCo's
+            ``solref`` time constant, 0.02 s); at least one engine step.
+        contact_softness: their regularization R = ρ · diag(W) of the contact problem,
+            the ratio ρ, dimensionless (MuJoCo's (1 − d)/d of its impedance d: 0.1 for
+            d ≈ 0.91). 0 gives hard contacts (ρ = 1e-6: the problem needs some); ρ > 0
+            lets a loaded contact sink and creep at ρ W λ (m/s; W the contact's inverse
+            inertia, λ its impulse) as MuJoCo's do.
+        contact_margin: a sphere enters the contact problem once its gap to the floor,
+            less its approach during the step, is under this, m.
     """
 
     base_kp: float = 2000.0
@@ -165,6 +202,9 @@ class PybulletParams:
     solver_iterations: int = 20
     implicit_stiffness: float = 1.0
     contact_armature: float = 1.0
+    contact_time: float = 0.02
+    contact_softness: float = 0.1
+    contact_margin: float = 1e-4
 
 
 def armature(design: RobotDesign, params: PybulletParams) -> float:
@@ -172,6 +212,13 @@ def armature(design: RobotDesign, params: PybulletParams) -> float:
     floating design, whose free base would carry every link's armature as rotational
     inertia too (the Multigait's: 30–300× its own), which no joint term stands for."""
     return 0.0 if design.floating else params.contact_armature
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products over the last axis, broadcast (``np.cross`` without its overhead)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _capsule_inertia(mass: float, radius: float, length: float) -> tuple[float, float, float]:
@@ -313,6 +360,13 @@ class _Model:
     gear: np.ndarray  # (n, n_bend) joint torque per unit pre-curvature, N·m²
     frame_links: np.ndarray  # (F,) link whose frame is the skeleton frame (-1: base)
     frame_offset: np.ndarray  # (F,) offset along that link's x axis, m
+    joint_axes: np.ndarray  # (joints, 3) each movable joint's axis in its link's frame
+    # A floating design's floor spheres (none otherwise): link (-1: the base), centre in
+    # that link's frame (the base's: its frame origin's), radius, and which joints move it.
+    sphere_links: np.ndarray  # (S,)
+    sphere_centres: np.ndarray  # (S, 3) m
+    sphere_radii: np.ndarray  # (S,) m
+    sphere_moves: np.ndarray  # (S, joints) bool
 
 
 def build(
@@ -371,15 +425,17 @@ def build(
     # frame, the objects the capsules. The Trunk's capsules meet the floor too, as they
     # did when its agreement with MuJoCo was measured. Shapes only where something can
     # meet them.
-    with_spheres = scene.floor is not None and design.floating
     with_capsules = bool(scene.objects) or (scene.floor is not None and not design.floating)
+    # A floating design's frame spheres meet the floor in the proxy's own implicit solve
+    # (the module docstring), not in pybullet's: (created link or -1 for the base, centre
+    # in that link's frame, radius).
+    spheres: list[tuple[int, tuple[float, float, float], float]] = []
+    with_spheres = scene.floor is not None and design.floating
 
-    def sphere(radius, centre=(0.0, 0.0, 0.0)):
-        if not with_spheres:
-            return -1
-        return pybullet.createCollisionShape(
-            pybullet.GEOM_SPHERE, radius=radius, collisionFramePosition=list(centre), **kw
-        )
+    def sphere(link, radius, centre=(0.0, 0.0, 0.0)):
+        if with_spheres:
+            spheres.append((link, tuple(centre), radius))
+        return -1
 
     # Link arrays for createMultiBody; a link's parent is given as its index + 1 (0: base).
     masses, shapes, positions, orientations, com_positions = [], [], [], [], []
@@ -489,7 +545,7 @@ def build(
             if not hinges:
                 # The floating root's first segment is the multibody's base; its capsule
                 # rides on a welded link so that it can have the capsules' filter.
-                base = (segment_mass, sphere(radius), skeleton.positions[frames[0]], rotation)
+                base = (segment_mass, sphere(-1, radius), skeleton.positions[frames[0]], rotation)
                 base += ([end / 2, 0.0, 0.0], [axial, transverse, transverse])
                 link = -1
                 add_fixed(capsule, [0.0, 0.0, 0.0], link, _CAPSULE)
@@ -504,7 +560,7 @@ def build(
                     (
                         hinges[0],
                         HINGE_MASS,
-                        sphere(radius),  # the frame's sphere: turning leaves it in place
+                        sphere(len(masses), radius),  # the frame's: turning leaves it in place
                         _SPHERE,
                         [0, 0, 0],
                         [HINGE_INERTIA + a for a in (arm[0] / 2, arm[0] / 2, arm[0])],
@@ -535,7 +591,7 @@ def build(
                     damping.append(beam.damping_time * hinge.stiffness)
                     gear.append(hinge.gear)
             if free_tip:
-                add_fixed(sphere(radius, (end, 0.0, 0.0)), [0.0, 0.0, 0.0], link, _SPHERE)
+                sphere(link, radius, (end, 0.0, 0.0))
             if i == 0:
                 first_link[beam.name] = link
             if frame_links[frames[i]] == -2:
@@ -575,6 +631,7 @@ def build(
     for j in range(n):
         index[int(pybullet.getJointInfo(body, j, **kw)[1][len("joint") :]) - 1] = j
     order = np.argsort(index[joints])
+    created_joints = np.asarray(joints)[order]  # each dof's link, in created indices
     joints = index[joints][order].tolist()
     stiffness, damping = np.array(stiffness)[order], np.array(damping)[order]
     gear = np.array(gear).reshape(len(order), n_bend)[order]
@@ -609,14 +666,23 @@ def build(
     # Collision groups, as on MuJoCo: frame spheres meet the floor, capsules the objects,
     # the robot never itself (pybullet would skip its self-pairs anyway, after the
     # broadphase: this saves ≈ 14 % a step).
-    masks = {0: 0, _SPHERE: _FLOOR, _CAPSULE: _OBJECT | (0 if design.floating else _FLOOR)}
-    for link, group in [(-1, _SPHERE if design.floating else 0), *zip(index, groups, strict=True)]:
+    # A floating design's spheres are not pybullet shapes: they meet the floor in the
+    # proxy's own solve.
+    masks = {0: 0, _SPHERE: 0, _CAPSULE: _OBJECT | (0 if design.floating else _FLOOR)}
+    for link, group in [(-1, 0), *zip(index, groups, strict=True)]:
         pybullet.setCollisionFilterGroupMask(body, int(link), group, masks[group], **kw)
     for uid in objects.values():
         pybullet.setCollisionFilterGroupMask(uid, -1, _OBJECT, _FLOOR | _OBJECT | _CAPSULE, **kw)
     if scene.floor is not None:
-        robot = _SPHERE if design.floating else _CAPSULE
+        robot = 0 if design.floating else _CAPSULE
         pybullet.setCollisionFilterGroupMask(floor, -1, _FLOOR, _OBJECT | robot, **kw)
+    # The spheres' kinematics: which dofs move each one (its link's and its ancestors').
+    ancestry = np.zeros((n + 1, n), dtype=bool)  # row c + 1: created link c, row 0: base
+    for link in range(n):
+        ancestry[link + 1] = ancestry[parents[link]]
+        ancestry[link + 1, link] = True
+    sphere_links = np.array([c for c, _, _ in spheres], dtype=np.int64)
+    moves = ancestry[sphere_links + 1][:, created_joints]
     # Free the joints of pybullet's default velocity motors: the springs are torques.
     pybullet.setJointMotorControlArray(
         body, joints, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(joints), **kw
@@ -633,6 +699,11 @@ def build(
         gear=gear,
         frame_links=frame_links,
         frame_offset=frame_offset,
+        joint_axes=np.array(axes, dtype=float)[created_joints].reshape(-1, 3),
+        sphere_links=np.where(sphere_links >= 0, index[np.maximum(sphere_links, 0)], -1),
+        sphere_centres=np.array([c for _, c, _ in spheres], dtype=float).reshape(-1, 3),
+        sphere_radii=np.array([r for _, _, r in spheres], dtype=float),
+        sphere_moves=moves,
     )
 
 
@@ -653,13 +724,10 @@ class PybulletProxy(SkinnedProxy):
 
     @staticmethod
     def supports(design: RobotDesign) -> bool:
-        """Clamped or base-driven skeletons, branched or not, circular or rectangular
-        sections (the Trunk). Floating ones (the Multigait) are built — the free base is
-        exact in free flight and weightless — but not offered: without contact armature
-        the implicit springs cannot push against the floor (a curled leg stays flat),
-        and the link armature that works for the Trunk would weigh on the free base's
-        rotation too (see the module docstring)."""
-        return not design.floating
+        """Every design: clamped or base-driven skeletons (the Trunk) and floating ones
+        (the Multigait, whose floor contacts are solved with the springs), branched or
+        not, circular or rectangular sections (see the module docstring)."""
+        return True
 
     def __init__(
         self,
@@ -720,6 +788,26 @@ class PybulletProxy(SkinnedProxy):
         unique, self._frame_index = np.unique(links[self._link_frames], return_inverse=True)
         self._links = unique.tolist()
         self._frame_offset = model.frame_offset
+        # A floating design's floor contacts (see _floor_contacts).
+        self._spheres = len(model.sphere_radii) > 0
+        if self._spheres:
+            floor = self.scene.floor
+            basis = orthonormal_frame(floor.normal).T  # rows: normal, two tangents
+            self._basis, self._floor_point = basis, np.asarray(floor.point, dtype=float)
+            # The step reads every joint's link frame (in dof order, which is pybullet's
+            # link order); a sphere rides one of them or the base.
+            joints = np.asarray(self._joints)
+            assert np.all(np.diff(joints) > 0)
+            self._sphere_rows = np.searchsorted(joints, np.maximum(model.sphere_links, 0))
+            self._on_base = model.sphere_links < 0
+            mu = self.design.friction
+            # Pyramid edges n ± μ t of each contact (MuJoCo's pyramidal cone); μ = 0:
+            # normal only.
+            self._edges = (
+                np.array([[1.0, 1.0, 1.0, 1.0], [mu, -mu, 0.0, 0.0], [0.0, 0.0, mu, -mu]])
+                if mu > 0
+                else np.array([[1.0], [0.0], [0.0]])
+            )
 
     # Simulation protocol -------------------------------------------------------------------
     @property
@@ -797,7 +885,13 @@ class PybulletProxy(SkinnedProxy):
         bias = self._generalized(_inverse_dynamics(source[0], q_id, v, self._zeros, **source[1]))
         rhs = self._h * (drive - bias)
         rhs[nb:] -= self._hk * np.array(q) + self._hc * np.array(v[nb:])
-        _, dv, info = _dposv(mass + self._implicit, rhs, overwrite_a=1, overwrite_b=1)
+        factor, info = _dpotrf(mass + self._implicit, lower=1, clean=0, overwrite_a=1)
+        if info != 0:
+            raise SimulationDiverged(f"pybullet state became non-finite at t = {self._time:.3f} s")
+        dv, info = _dpotrs(factor, rhs, lower=1)
+        contact = None
+        if self._spheres:
+            dv, contact = self._floor_contacts(factor, np.asarray(v) + dv, dv, position, rotation)
         if self._shadow >= 0:
             # M_armed Δv/h + b_armed, by inverse dynamics of the body that is stepped.
             torque = self._generalized(
@@ -805,10 +899,93 @@ class PybulletProxy(SkinnedProxy):
             )
         else:
             torque = mass @ dv * self._inv_h + bias
+        if contact is not None:
+            # The contact forces act on the links at their points; the joints take the
+            # rest of the torque that gives Δv (the base's share is theirs exactly).
+            generalized, links, points, forces = contact
+            torque -= generalized * self._inv_h
+            for link, point, force in zip(links, points, forces, strict=True):
+                _external_force(body, link, force, point, pybullet.WORLD_FRAME, **kw)
         if info != 0 or not math.isfinite(torque.sum()):
             raise SimulationDiverged(f"pybullet state became non-finite at t = {self._time:.3f} s")
         _motor_array(body, joints, pybullet.TORQUE_CONTROL, forces=torque[nb:].tolist(), **kw)
         _step(**kw)
+
+    def _floor_contacts(self, factor, v_free, dv, com, rotation):
+        """The floor's impulses on the spheres, solved with the implicit springs.
+
+        With A = M + hC + θh²K (Cholesky ``factor``) and J the contact points' Jacobian
+        in (normal, tangent, tangent) rows, the contact velocities after the step are
+        u = J v_free + W λ, W = J A⁻¹ Jᵀ: the contacts meet the chain's implicit inertia,
+        springs and dampers included, not its bare mass. The impulses are nonnegative
+        combinations λ = E β of the pyramid's edges n ± μ t (MuJoCo's pyramidal cone),
+        the convex problem min ½ βᵀ(EᵀWE + R)β + βᵀEᵀ(J v_free − b), β ≥ 0, with the
+        regularization R = ρ diag(EᵀWE) and the normal target b: −gap/h for an open
+        gap (it may close, not cross), depth/max(contact_time, h) for a penetration.
+
+        Returns:
+            (Δv with the contacts, (Jᵀλ, links, world points, world forces λ/h)), or
+            (Δv, None) when no sphere is near the floor.
+        """
+        model, params, h = self._model, self.params, self._h
+        points, gaps, jac = self._sphere_contacts(com, rotation)
+        u = jac @ v_free  # (S, 3): normal, tangents
+        active = gaps + h * np.minimum(u[:, 0], 0.0) < params.contact_margin
+        if not active.any():
+            return dv, None
+        jac, u, gaps = jac[active], u[active], gaps[active]
+        a = len(gaps)
+        rows = jac.reshape(3 * a, self._n)
+        y, _ = _dpotrs(factor, rows.T, lower=1)  # A⁻¹ Jᵀ
+        w = (rows @ y).reshape(a, 3, a, 3)
+        target = np.where(gaps > 0.0, -gaps / h, -gaps / max(params.contact_time, h))
+        edges = self._edges
+        # EᵀWE: [i, k, j, l] = Σ E[p, k] W[i, p, j, q] E[q, l]
+        big = ((w @ edges).transpose(0, 2, 3, 1) @ edges).transpose(0, 3, 1, 2)
+        big = big.reshape(a * edges.shape[1], -1)
+        linear = (u @ edges - target[:, None]).ravel()
+        big[np.diag_indices_from(big)] *= 1.0 + max(params.contact_softness, MIN_SOFTNESS)
+        lower, info = _dpotrf(big, lower=1, clean=1, overwrite_a=1)
+        if info != 0:
+            raise SimulationDiverged(f"singular contact problem at t = {self._time:.3f} s")
+        beta, _ = _nnls(lower.T, -_solve_triangular(lower, linear, lower=True))
+        impulses = beta.reshape(a, -1) @ edges.T  # (a, 3) in contact rows
+        dv = dv + y @ impulses.ravel()
+        generalized = rows.T @ impulses.ravel()
+        forces = impulses @ self._basis * self._inv_h
+        links = model.sphere_links[active]
+        return dv, (generalized, links.tolist(), points[active].tolist(), forces.tolist())
+
+    def _sphere_contacts(self, com, rotation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each floor sphere's contact point (S, 3) (world, m), gap to the floor (S,) (m,
+        negative: penetrating) and the point's Jacobian (S, 3, dofs), rows (normal,
+        tangent, tangent), columns the base's (angular, linear) in its frame, then the
+        joints; ``com`` and ``rotation`` are the base's centre of mass and orientation."""
+        model = self._model
+        states = _link_states(model.body, self._joints, computeForwardKinematics=1, **self._kw)
+        frames = np.array([s[4] + s[5] for s in states])
+        origins, rotations = frames[:, :3], _matrices(frames[:, 3:])
+        axes = (rotations @ model.joint_axes[:, :, None])[:, :, 0]
+        base_origin = np.asarray(com) - rotation @ model.base_com
+        on_base = self._on_base
+        link_rotation = rotations[self._sphere_rows]
+        link_rotation[on_base] = rotation
+        link_origin = origins[self._sphere_rows]
+        link_origin[on_base] = base_origin
+        normal = self._basis[0]
+        radii = model.sphere_radii
+        centres = link_origin + (link_rotation @ model.sphere_centres[:, :, None])[:, :, 0]
+        gaps = (centres - self._floor_point) @ normal - radii
+        points = centres - radii[:, None] * normal
+        # Jacobian of the contact points: the base's (angular, linear) in its frame, then
+        # the joints that move each point.
+        n_s = len(points)
+        jac = np.empty((n_s, 3, self._n))
+        jac[:, :, 0:3] = _cross(rotation.T[None], (points - com)[:, None]).transpose(0, 2, 1)
+        jac[:, :, 3:6] = rotation
+        joint = _cross(axes[None], points[:, None] - origins[None])
+        jac[:, :, 6:] = (joint * model.sphere_moves[:, :, None]).transpose(0, 2, 1)
+        return points, gaps, self._basis @ jac
 
     def _generalized(self, forces) -> np.ndarray:
         """pybullet's inverse dynamics in the mass matrix's order: a floating base's
