@@ -95,10 +95,13 @@ length, mean over 10 steps); a cube flung by a fast sweep lands elsewhere.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
 import itertools
 import math
 import os
+import sys
 import tempfile
 from dataclasses import dataclass
 
@@ -113,30 +116,35 @@ from softproxy_bench.simulation import SimulationDiverged
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, orthonormal_frame
 
 
-def _import_pybullet():
-    """Import pybullet with its C-level build-date banner kept off stdout.
-
-    Importing the package imports every backend, so the banner would otherwise open the
-    output of every command and subprocess worker.
-    """
-    import ctypes
-    import sys
-
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Keep C-level output off stdout: pybullet prints its build-date banner on import and
+    again on every ``connect`` (into C's buffer, which pipes flush at exit: three lines at
+    the end of each command that made an env)."""
     sys.stdout.flush()
     saved = os.dup(1)
     try:
         with open(os.devnull, "w") as devnull:
             os.dup2(devnull.fileno(), 1)
-            import pybullet as module
-
-            ctypes.CDLL(None).fflush(None)  # the banner sits in C's stdout buffer
+            try:
+                yield
+            finally:
+                _libc.fflush(None)  # the banner sits in C's stdout buffer
     finally:
         os.dup2(saved, 1)
         os.close(saved)
-    return module
 
 
-pybullet = _import_pybullet()
+_libc = ctypes.CDLL(None)
+with _quiet_stdout():
+    import pybullet
+
+
+def _connect() -> int:
+    """A new DIRECT physics client, quietly."""
+    with _quiet_stdout():
+        return pybullet.connect(pybullet.DIRECT)
+
 
 __all__ = ["PybulletParams", "PybulletProxy", "build"]
 
@@ -743,14 +751,14 @@ class PybulletProxy(SkinnedProxy):
         self._client = -1
         self._init_skeleton(design)
         self._n_bend = len(design.bending_dofs)
-        self._client = pybullet.connect(pybullet.DIRECT)
+        self._client = _connect()
         if self._client < 0:
             raise RuntimeError("pybullet could not open a DIRECT physics client")
         # The chain without the contact armature, never stepped: its mass matrix and bias
         # are the physical ones the springs are integrated with.
         self._shadow = -1
         if armature(design, self.params) > 0:
-            self._shadow = pybullet.connect(pybullet.DIRECT)
+            self._shadow = _connect()
             if self._shadow < 0:
                 raise RuntimeError("pybullet could not open a DIRECT physics client")
             self._shadow_body = build(
