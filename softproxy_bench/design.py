@@ -323,10 +323,13 @@ class SlabBody:
 
 @dataclass(frozen=True)
 class Cavity:
-    """A closed pneumatic chamber: a box inside a limb of a :class:`SlabBody`.
+    """A pneumatic actuator inside a limb of a :class:`SlabBody`: one box chamber, or a
+    row of ``chambers`` box chambers along the limb separated by walls of ``wall`` m
+    (pneu-nets: the chambers are connected, so they share one pressure and their
+    volumes add up).
 
-    In the limb's (s, t) coordinates the chamber spans s ∈ ``span`` (m from the limb's
-    start), |t| ≤ ``width``/2, and z ∈ ``height``. Actuation is its volume growth.
+    In the limb's (s, t) coordinates the row spans s ∈ ``span`` (m from the limb's start),
+    |t| ≤ ``width``/2, and z ∈ ``height``. Actuation is its total volume growth.
 
     Attributes:
         name: unique name.
@@ -336,6 +339,8 @@ class Cavity:
         height: (z0, z1), m.
         volume_max: largest volume growth, m³ (the range is [0, volume_max]).
         rate: rate limit of the commanded volume growth, m³/s.
+        chambers: number of chambers in the row (≥ 1).
+        wall: thickness of the walls between chambers, m.
     """
 
     name: str
@@ -345,24 +350,43 @@ class Cavity:
     height: tuple[float, float]
     volume_max: float
     rate: float
+    chambers: int = 1
+    wall: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.chambers < 1:
+            raise ValueError(f"cavity {self.name!r}: chambers must be >= 1, got {self.chambers}")
+        if not self.chamber_length > 0:
+            raise ValueError(
+                f"cavity {self.name!r}: {self.chambers} chambers with {self.wall} m walls "
+                f"do not fit in the span {self.span}"
+            )
+
+    @property
+    def chamber_length(self) -> float:
+        """Length of one chamber along the limb, m."""
+        total = self.span[1] - self.span[0] - (self.chambers - 1) * self.wall
+        return total / self.chambers
+
+    def chamber_spans(self) -> tuple[tuple[float, float], ...]:
+        """(s0, s1) of each chamber along the limb, m."""
+        step = self.chamber_length + self.wall
+        s0 = self.span[0] + step * np.arange(self.chambers)
+        return tuple((float(a), float(a + self.chamber_length)) for a in s0)
 
     @property
     def volume(self) -> float:
-        """Rest volume of the box, m³."""
-        return (self.span[1] - self.span[0]) * self.width * (self.height[1] - self.height[0])
+        """Rest volume of the chambers together, m³."""
+        return self.chambers * self.chamber_length * self.width * (self.height[1] - self.height[0])
 
     def contains(self, body: SlabBody, points: np.ndarray) -> np.ndarray:
-        """Whether points (..., 3) lie inside the chamber."""
+        """Whether points (..., 3) lie inside a chamber."""
         points = np.asarray(points, dtype=float)
         s, t = body.limb(self.limb).local(points[..., :2])
         z = points[..., 2]
-        return (
-            (s >= self.span[0])
-            & (s <= self.span[1])
-            & (np.abs(t) <= self.width / 2)
-            & (z >= self.height[0])
-            & (z <= self.height[1])
-        )
+        across = (np.abs(t) <= self.width / 2) & (z >= self.height[0]) & (z <= self.height[1])
+        along = np.any([(s >= a) & (s <= b) for a, b in self.chamber_spans()], axis=0)
+        return across & along
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,14 @@ spine of 59 × 30 mm and four legs of 15 mm width splayed ±20° from the x axis
 toward +x; 6.3 mm thick; the footprint is 0.135 × 0.059 m. Each leg bar starts 3 mm inside
 the spine's end face so that the joint is solid. A 1 mm bottom layer is the stiff,
 nearly inextensible sheet (E = 5 MPa, ν = 0.49); the rest is the soft body (E = 70 kPa,
-ν = 0.05). Five box cavities (centre, one per leg) sit on the bottom layer under a
-1.5 mm roof; inflating one lengthens the roof over the inextensible bottom and so bends
-that limb downward. The density is set so that the solid (cavities excluded) weighs 35 g:
-2130 kg/m³, twice silicone's, because the reference's mass and dimensions are taken as
-given.
+ν = 0.05). Five cavities (centre, one per leg) sit on the bottom layer under a 2.3 mm
+roof, each a row of connected box chambers with 2 mm walls between them (pneu-nets: 6 in
+the spine, 4 per leg); inflating one pushes its chambers' walls apart, lengthens the top
+over the inextensible bottom and so bends that limb downward. Measured on the FEM,
+weightless, a leg inflated to 1.5e-6 m³: curvature ≈ −9 1/m with 4 chambers, −3 1/m with
+one box — a single chamber balloons instead of bending. The density is set so that the
+solid (cavities excluded) weighs 35 g: twice silicone's, because the reference's mass and
+dimensions are taken as given.
 
 Proxy. The spine is two beams of 29.5 mm from the centre (the first carries the free
 joint of the floating robot, the other starts at its start frame); a passive connector
@@ -61,9 +64,10 @@ CONNECTOR = 0.0095  # m, lateral offset of the leg roots from the spine axis
 LEG_LENGTH, LEG_WIDTH = 0.0376, 0.015  # m
 LEG_ANGLE = np.deg2rad(20.0)
 LEG_OVERLAP = 0.003  # m, how far a leg bar reaches into the spine
-CAVITY_HEIGHT = (BOTTOM_THICKNESS, THICKNESS - 0.0015)  # m: on the bottom layer, 1.5 mm roof
-SPINE_CAVITY = dict(span=(0.006, 0.053), width=0.022)  # m, in the spine limb
-LEG_CAVITY = dict(span=(0.006, 0.037), width=0.011)  # m, in a leg limb (from its start)
+CAVITY_HEIGHT = (BOTTOM_THICKNESS, 0.004)  # m: on the bottom layer, under a 2.3 mm roof
+# Rows of connected chambers (pneu-nets), in the limb's frame, m: the spine's and a leg's.
+SPINE_CAVITY = dict(span=(0.006, 0.053), width=0.022, chambers=6, wall=0.002)
+LEG_CAVITY = dict(span=(0.006, 0.037), width=0.011, chambers=4, wall=0.002)
 VOLUME_MAX = {"centre": 2.0e-6, "leg": 1.5e-6}  # m³
 CURVATURE_MAX = {"centre": 21.9, "leg": 41.7}  # 1/m
 RAMP_TIME = 0.3  # s, a full stroke at the rate limit

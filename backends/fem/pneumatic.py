@@ -14,17 +14,17 @@ Each step of dt:
 1. the commanded volume growths move toward their targets at the rate limits;
 2. the implicit-Euler system A Δv = b is linearized at the current state
    (:meth:`FEMSimulation.linearize_step`);
-3. the floor contacts of the boundary nodes within ``contact_margin`` of the floor at
-   x + h v (Coulomb friction μ = ``design.friction``, non-penetration) and the cavity
-   volumes V_c(x_new) = V_c,rest + ΔV_c (bilateral: the pressure p_c is the multiplier,
-   linearized at x + h v) are solved together by ADMM on the node velocities
-   (:mod:`.admm`: exact conditions, no penalty stiffness, stopped at ``admm_tol`` m on
-   its primal and dual residuals);
+3. the floor contacts of the outer surface's nodes within ``contact_margin`` of the
+   floor at x + h v (non-penetration exactly, Coulomb friction μ = ``design.friction``
+   smoothed below ``eps_v`` m/s) and the cavity volumes V_c(x_new) = V_c,rest + ΔV_c
+   (bilateral: the pressure p_c is the multiplier, linearized at x + h v) are solved
+   together (:mod:`.floor_contact`: an active set for the normal, Newton for the
+   friction, a Schur complement for the cavities; no penalty stiffness);
 4. the step is committed.
 
 Observables: :attr:`commanded_volumes` (m³), :meth:`volume_growth` (achieved ΔV, m³),
-:attr:`pressures` (Pa, the last step's multipliers), :attr:`last_solve` (ADMM iterations
-and residuals), :attr:`contact_impulses`.
+:attr:`pressures` (Pa, the last step's multipliers), :attr:`last_solve` (factorizations,
+impulses, which nodes touch), :attr:`contact_impulses` (N·s).
 """
 
 from __future__ import annotations
@@ -35,11 +35,8 @@ from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
 from softproxy_bench.simulation import SimulationDiverged
 from softproxy_bench.skeleton import Skeleton
 
-from .active_set import ContactNotConverged as ActiveSetNotConverged
-from .active_set import FloorActiveSet
-from .admm import ContactNotConverged, FloorADMM
 from .cavity import CavitySurface
-from .linsolve import make_solver
+from .floor_contact import ContactNotConverged, FloorContact
 from .simulation import FEMSimulation
 from .simulation import SimulationDiverged as FEMDiverged
 from .slab import slab_mesh
@@ -60,12 +57,11 @@ class PneumaticRobot:
         rayleigh: (α 1/s, β s) Rayleigh damping.
         contact_margin: floor distance at x + h v below which a boundary node is a
             contact candidate, m.
-        contact_solver: "active-set" (exact, :mod:`.active_set`; the default, chosen by
-            measurement) or "admm" (:mod:`.admm`, the measured alternative).
-        contact_max_iter: cap on the contact solver's iterations; exceeding it raises
-            SimulationDiverged.
-        admm_tol: ADMM tolerance on the contact rows (gap and slip per step), m.
-        rho_scale: ADMM weight relative to each node's diagonal of A (see :mod:`.admm`).
+        eps_v: friction's smoothing velocity (a sticking node creeps slower), m/s.
+        contact_rtol: contact convergence tolerance, relative to the largest normal
+            impulse.
+        contact_max_iter: cap on the contact solver's factorizations per step; exceeding
+            it raises SimulationDiverged.
     """
 
     fidelity = "fem"
@@ -84,10 +80,9 @@ class PneumaticRobot:
         solver: str | None = None,
         rayleigh: tuple[float, float] = (0.1, 0.1),
         contact_margin: float = 1e-3,
-        contact_solver: str = "active-set",
-        contact_max_iter: int = 30,
-        admm_tol: float = 1e-7,
-        rho_scale: float = 0.1,
+        eps_v: float = 1e-4,
+        contact_rtol: float = 1e-3,
+        contact_max_iter: int = 20,
     ) -> None:
         if not self.supports(design):
             raise ValueError(
@@ -107,10 +102,9 @@ class PneumaticRobot:
             solver=solver,
             rayleigh=rayleigh,
             contact_margin=contact_margin,
-            contact_solver=contact_solver,
+            eps_v=eps_v,
+            contact_rtol=contact_rtol,
             contact_max_iter=contact_max_iter,
-            admm_tol=admm_tol,
-            rho_scale=rho_scale,
         )
         body = design.body
         slab = slab_mesh(body, design.cavities, resolution)
@@ -136,35 +130,18 @@ class PneumaticRobot:
         floor = scene.floor
         if not np.allclose(np.asarray(floor.normal, dtype=float), (0.0, 0.0, 1.0)):
             raise ValueError(f"PneumaticRobot needs a horizontal floor (normal +z), got {floor}")
-        if contact_solver == "active-set":
-            A, _ = self.fem.linearize_step()
-            self.fem.reset()
-            self.contact = FloorActiveSet(
-                self.mesh.n_nodes,
-                A,
-                self.fem.diagonal_slots,
-                self.fem.solver,
-                height=float(floor.point[2]),
-                mu=design.friction,
-                max_iter=contact_max_iter,
-            )
-        elif contact_solver == "admm":
-            self.contact = FloorADMM(
-                self.mesh.n_nodes,
-                self.fem.diagonal_slots,
-                self.fem.solver,
-                make_solver(solver),
-                normal=np.asarray(floor.normal, dtype=float),
-                point=np.asarray(floor.point, dtype=float),
-                mu=design.friction,
-                tol=admm_tol,
-                max_iter=contact_max_iter,
-                rho_scale=rho_scale,
-            )
-        else:
-            raise ValueError(
-                f"contact_solver must be 'active-set' or 'admm', got {contact_solver!r}"
-            )
+        A, _ = self.fem.linearize_step()
+        self.fem.reset()
+        self.contact = FloorContact(
+            self.mesh.n_nodes,
+            A,
+            self.fem.solver,
+            height=float(floor.point[2]),
+            mu=design.friction,
+            eps_v=eps_v,
+            rtol=contact_rtol,
+            max_iter=contact_max_iter,
+        )
         # Contact candidates: the outer surface's nodes (a cavity's walls are inside).
         boundary = self.mesh.boundary_faces()
         inner = np.unique(np.concatenate(slab.cavity_faces)) if slab.cavity_faces else []
@@ -229,7 +206,7 @@ class PneumaticRobot:
         try:
             for _ in range(n):
                 self._substep()
-        except (FEMDiverged, ContactNotConverged, ActiveSetNotConverged) as err:
+        except (FEMDiverged, ContactNotConverged) as err:
             raise SimulationDiverged(str(err)) from err
 
     def _substep(self) -> None:

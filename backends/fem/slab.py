@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
@@ -219,6 +219,14 @@ def slab_mesh(
     """
     if resolution < 1:
         raise ValueError(f"resolution must be >= 1, got {resolution}")
+    # A row of chambers is meshed as one box cavity per chamber; their surfaces are then
+    # gathered per design cavity (connected chambers share one pressure).
+    owner = [c for c, cavity in enumerate(cavities) for _ in range(cavity.chambers)]
+    cavities = [
+        replace(cavity, span=span, chambers=1, wall=0.0)
+        for cavity in cavities
+        for span in cavity.chamber_spans()
+    ]
     h, hz = spacing / resolution, vertical_spacing / resolution
     xy, triangles, in_cavity = _triangulate(body, cavities, h)
     # Extrusion.
@@ -278,4 +286,8 @@ def slab_mesh(
             )
         cavity_faces.append(boundary[shared])
     bottom = mid_z[solid] < body.bottom_thickness
-    return SlabMesh(mesh, bottom, tuple(cavity_faces), (h, hz))
+    grouped = [
+        np.concatenate([f for f, o in zip(cavity_faces, owner, strict=True) if o == c])
+        for c in range(max(owner, default=-1) + 1)
+    ]
+    return SlabMesh(mesh, bottom, tuple(grouped), (h, hz))
