@@ -9,8 +9,9 @@ points. The error of a snapshot is the mean distance between corresponding surfa
 vertices, m. Every 5th snapshot (0, 5, 10, …) is for optimization; the others validate.
 
 The search space is one multiplicative scale per parameter group of the task
-(``task.calibration_groups``: stiffness per section, curvature limits, damping, masses,
-friction), log-uniform in ``SCALE_RANGE`` around the design's physically derived values.
+(``task.calibration_groups``: stiffness per section, curvature limits and their ramp
+times, damping, masses, friction), log-uniform in ``SCALE_RANGE`` around the design's
+physically derived values.
 Optuna's Gaussian-process sampler (or TPE) minimizes the mean optimization error; the FEM
 reference is computed once and cached on disk (``SOFTPROXY_CACHE``, default
 ``~/.cache/softproxy_bench``), keyed by everything that determines it.
@@ -18,11 +19,13 @@ reference is computed once and cached on disk (``SOFTPROXY_CACHE``, default
 
 from __future__ import annotations
 
+import copy
 import datetime
 import fnmatch
 import hashlib
 import os
 import pickle
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -32,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from softproxy_bench import registry
+from softproxy_bench.design import RobotDesign
 from softproxy_bench.params import apply_params, nominal_params, save_params_file
 from softproxy_bench.simulation import Simulation, SimulationDiverged
 from softproxy_bench.task import Task
@@ -43,18 +47,26 @@ __all__ = [
     "calibrate",
     "fem_reference",
     "group_params",
+    "load_reference",
+    "proxy_errors",
+    "proxy_trajectory",
     "record",
+    "reference_digest",
+    "reference_file",
+    "save_reference",
     "snapshot_errors",
     "split",
+    "write",
 ]
 
 # Search range of each group's scale (low, high); log-uniform.
 SCALE_RANGE: dict[str, tuple[float, float]] = {
-    "young": (0.2, 5.0),
-    "kappa": (0.5, 2.0),
+    "young": (0.2, 10.0),
+    "kappa": (0.25, 2.0),
     "damping": (0.3, 3.0),
     "mass": (0.5, 2.0),
     "friction": (0.5, 1.5),
+    "ramp": (0.2, 2.0),
 }
 DIVERGED_ERROR = 1.0  # m: the error of a trial whose simulation diverged
 
@@ -102,6 +114,20 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("SOFTPROXY_CACHE", Path.home() / ".cache" / "softproxy_bench"))
 
 
+def _source_digest(cls: type) -> bytes:
+    """Digest of the sources of the loaded modules of the package a backend class lives
+    in: a cached reference is recomputed when the code that computed it changes (and not
+    when a module of the package that it does not use does)."""
+    package = cls.__module__.rpartition(".")[0] or cls.__module__
+    digest = hashlib.sha256()
+    for name in sorted(sys.modules):
+        if name == package or name.startswith(package + "."):
+            source = getattr(sys.modules[name], "__file__", None)
+            if source and source.endswith(".py"):
+                digest.update(name.encode() + Path(source).read_bytes())
+    return digest.digest()
+
+
 def fem_reference(
     task: Task, dt: float = 0.01, fem_options: dict[str, Any] | None = None, cache: bool = True
 ) -> Trajectory:
@@ -109,14 +135,16 @@ def fem_reference(
     fem_options = dict(fem_options or {})
     actions = np.asarray(task.calibration_actions(), dtype=float)
     commands = np.array([task.configuration_command(a) for a in actions])
+    fem_cls = registry.load_backend("fem", "fem")
     key = hashlib.sha256(
         pickle.dumps((task.design, _scene(task), dt, sorted(fem_options.items()), commands))
+        + _source_digest(fem_cls)
     ).hexdigest()[:20]
     path = _cache_dir() / "fem" / f"{task.robot}-{key}.npz"
     if cache and path.is_file():
-        data = np.load(path)
-        return Trajectory(data["times"], data["surface"], data["skeleton"])
-    fem = registry.load_backend("fem", "fem")(task.design, _scene(task), dt, **fem_options)
+        with np.load(path) as data:
+            return Trajectory(data["times"], data["surface"], data["skeleton"])
+    fem = fem_cls(task.design, _scene(task), dt, **fem_options)
     trajectory = record(fem, commands, round(task.control_dt / dt))
     fem.close()
     if cache:
@@ -152,6 +180,55 @@ def group_params(
     return params
 
 
+def proxy_commands(task: Task, design: RobotDesign) -> np.ndarray:
+    """The proxy commands of the calibration actions for a proxy built from ``design``:
+    its own κ_max scale the actions, as in an env whose parameters are those."""
+    trial = copy.copy(task)
+    trial.design = design
+    return np.array([trial.command(a, "proxy") for a in task.calibration_actions()])
+
+
+def proxy_trajectory(
+    task: Task,
+    backend: str | type,
+    params: dict[str, float],
+    dt: float = 0.01,
+    backend_options: dict[str, Any] | None = None,
+) -> Trajectory:
+    """The proxy's trajectory under the calibration actions with ``params`` (any subset
+    of :func:`~softproxy_bench.params.nominal_params`, over the nominal design)."""
+    backend_cls = registry.load_backend(backend, "proxy") if isinstance(backend, str) else backend
+    design = apply_params(task.design, params)
+    sim = backend_cls(design, _scene(task), dt, **(backend_options or {}))
+    try:
+        return record(sim, proxy_commands(task, design), round(task.control_dt / dt))
+    finally:
+        sim.close()
+
+
+def proxy_errors(
+    task: Task,
+    backend: str | type,
+    params: dict[str, float],
+    reference: Trajectory,
+    dt: float = 0.01,
+    backend_options: dict[str, Any] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per snapshot (surface, skeleton) errors of the proxy with ``params`` against
+    ``reference``, m; a diverged simulation scores ``DIVERGED_ERROR`` everywhere."""
+    try:
+        trajectory = proxy_trajectory(task, backend, params, dt, backend_options)
+    except SimulationDiverged:
+        failed = np.full(len(reference.times), DIVERGED_ERROR)
+        return failed, failed.copy()
+    if trajectory.surface.shape != reference.surface.shape:
+        raise ValueError(
+            f"the reference has {len(reference.times)} snapshots, the proxy "
+            f"{len(trajectory.times)}: not the same calibration trajectory"
+        )
+    return snapshot_errors(trajectory, reference)
+
+
 def _scale_range(group: str) -> tuple[float, float]:
     for kind, bounds in SCALE_RANGE.items():
         if kind in group:
@@ -163,8 +240,10 @@ def _scale_range(group: str) -> tuple[float, float]:
 class CalibrationResult:
     """What a calibration found and how well it fits.
 
-    Errors are mean surface-vertex distances, m; ``*_percent`` in % of the task's
-    characteristic length.
+    Errors are mean surface-vertex distances, m (``skeleton_*``: skeleton state points);
+    ``*_percent`` in % of the task's characteristic length. ``nominal_*`` are the
+    uncalibrated design's. ``wall_time`` is the optimization's (the FEM reference is
+    computed once beforehand, ``reference_time``, and cached).
     """
 
     robot: str
@@ -174,6 +253,7 @@ class CalibrationResult:
     loss: float
     optimization_error: float
     validation_error: float
+    skeleton_optimization_error: float
     skeleton_validation_error: float
     characteristic_length: float
     trials: int
@@ -181,7 +261,11 @@ class CalibrationResult:
     sampler: str
     wall_time: float
     snapshot_errors: list[float] = field(default_factory=list)
+    nominal_optimization_error: float = float("nan")
     nominal_validation_error: float = float("nan")
+    reference_time: float = float("nan")
+    reference: str = ""
+    reference_sha256: str = ""
     date: str = ""
 
     def percent(self, error: float) -> float:
@@ -189,11 +273,10 @@ class CalibrationResult:
 
     def record(self) -> dict[str, Any]:
         """The JSON record shipped in ``tasks/params/``."""
-        return {
-            **{k: v for k, v in self.__dict__.items()},
-            "optimization_error_percent": self.percent(self.optimization_error),
-            "validation_error_percent": self.percent(self.validation_error),
-        }
+        record = dict(self.__dict__)
+        for name in ("optimization", "validation", "nominal_optimization", "nominal_validation"):
+            record[f"{name}_error_percent"] = self.percent(getattr(self, f"{name}_error"))
+        return record
 
     def report(self) -> str:
         """A markdown table of the fit."""
@@ -201,17 +284,26 @@ class CalibrationResult:
         rows = [
             ("optimization (every 5th snapshot)", self.optimization_error),
             ("validation (the others)", self.validation_error),
+            ("optimization, skeleton points", self.skeleton_optimization_error),
             ("validation, skeleton points", self.skeleton_validation_error),
+            ("optimization, uncalibrated design", self.nominal_optimization_error),
             ("validation, uncalibrated design", self.nominal_validation_error),
         ]
+        reference = (
+            f"; FEM reference {self.reference_time:.0f} s"
+            if np.isfinite(self.reference_time)
+            else ""
+        )
         lines = [
             f"Calibration of the {self.robot} proxy on {self.backend}: {self.trials} trials "
-            f"({self.sampler}, seed {self.seed}), {self.wall_time:.0f} s",
+            f"({self.sampler}, seed {self.seed}), {self.wall_time:.0f} s{reference}",
             "",
             "| snapshots | mean error (mm) | % of length |",
             "|---|---|---|",
         ]
         lines += [f"| {name} | {mm * e:.2f} | {self.percent(e):.2f} |" for name, e in rows]
+        scales = ", ".join(f"{g} ×{s:.3g}" for g, s in sorted(self.scales.items()))
+        lines += ["", f"Scales of the nominal values: {scales}"]
         return "\n".join(lines)
 
     def plot(self, path: str | Path) -> Path:
@@ -223,20 +315,29 @@ class CalibrationResult:
 
         errors = 1000.0 * np.asarray(self.snapshot_errors)
         opt, val = split(len(errors))
-        fig, ax = plt.subplots(figsize=(7, 3.2))
+        fig, ax = plt.subplots(figsize=(8, 3.4))
         ax.plot(errors, color="0.7", lw=1)
-        ax.plot(opt, errors[opt], "o", label="optimization")
+        ax.plot(opt, errors[opt], "o", ms=4, label="optimization")
         ax.plot(val, errors[val], ".", label="validation")
+        limit = 30.0 * self.characteristic_length  # 3 % of the length, mm
+        ax.axhline(limit, color="C3", lw=0.8, ls="--", label="3 % of the length")
         ax.set_xlabel(f"snapshot ({SNAPSHOTS_PER_STEP} per env step)")
         ax.set_ylabel("mean surface error (mm)")
-        ax.set_title(f"{self.robot} proxy on {self.backend} vs FEM")
-        ax.legend()
+        ax.set_title(
+            f"{self.robot} proxy on {self.backend} vs FEM: validation "
+            f"{mm_(self.validation_error)} mm ({self.percent(self.validation_error):.1f} %)"
+        )
+        ax.legend(fontsize=8)
         fig.tight_layout()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=110)
         plt.close(fig)
         return path
+
+
+def mm_(error: float) -> str:
+    return f"{1000.0 * error:.1f}"
 
 
 def calibrate(
@@ -251,13 +352,14 @@ def calibrate(
     groups: dict[str, tuple[str, ...]] | None = None,
     backend_options: dict[str, Any] | None = None,
     progress: bool = False,
+    nominal: dict[str, float] | None = None,
 ) -> CalibrationResult:
     """Fit the proxy's parameter groups so that it moves like the reference (the FEM).
 
     Args:
         task: the task (its nominal design is the starting point).
         backend: proxy backend name.
-        trials: optuna trials.
+        trials: optuna trials (the first is the starting point, all scales 1).
         seed: sampler seed.
         dt: simulation step of both models, s.
         reference: the trajectory to fit; None computes (or loads) the FEM's.
@@ -266,29 +368,27 @@ def calibrate(
         groups: parameter groups to fit; None takes ``task.calibration_groups``.
         backend_options: proxy backend keywords.
         progress: show optuna's progress bar.
+        nominal: the starting parameters the scales multiply; None: the design's own.
     """
     import optuna
 
-    start = time.perf_counter()
     groups = dict(task.calibration_groups if groups is None else groups)
+    if not groups:
+        raise ValueError(f"{type(task).__name__} defines no calibration_groups")
+    for group in groups:
+        _scale_range(group)  # a group that names no kind fails before any simulation
+    reference_time = float("nan")
     if reference is None:
+        begin = time.perf_counter()
         reference = fem_reference(task, dt, fem_options)
-    actions = np.asarray(task.calibration_actions(), dtype=float)
-    commands = np.array([task.command(a, "proxy") for a in actions])
-    substeps = round(task.control_dt / dt)
+        reference_time = time.perf_counter() - begin
+    start = time.perf_counter()
     backend_cls = registry.load_backend(backend, "proxy")
-    nominal = nominal_params(task.design)
+    nominal = nominal_params(task.design) if nominal is None else dict(nominal)
     opt, val = split(len(reference.times))
 
     def errors(params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
-        design = apply_params(task.design, params)
-        sim = backend_cls(design, _scene(task), dt, **(backend_options or {}))
-        try:
-            return snapshot_errors(record(sim, commands, substeps), reference)
-        except SimulationDiverged:
-            return np.full(len(commands), DIVERGED_ERROR), np.full(len(commands), DIVERGED_ERROR)
-        finally:
-            sim.close()
+        return proxy_errors(task, backend_cls, params, reference, dt, backend_options)
 
     def objective(trial: optuna.Trial) -> float:
         scales = {g: trial.suggest_float(g, *_scale_range(g), log=True) for g in groups}
@@ -318,6 +418,7 @@ def calibrate(
     params = group_params(nominal, groups, scales)
     surface, skeleton = errors(params)
     nominal_surface, _ = errors(nominal)
+    wall_time = time.perf_counter() - start
     return CalibrationResult(
         robot=task.robot,
         backend=backend,
@@ -326,26 +427,88 @@ def calibrate(
         loss=float(study.best_value),
         optimization_error=float(surface[opt].mean()),
         validation_error=float(surface[val].mean()),
+        skeleton_optimization_error=float(skeleton[opt].mean()),
         skeleton_validation_error=float(skeleton[val].mean()),
         characteristic_length=float(task.characteristic_length),
         trials=trials,
         seed=seed,
         sampler=sampler,
-        wall_time=time.perf_counter() - start,
+        wall_time=wall_time,
         snapshot_errors=[float(e) for e in surface],
+        nominal_optimization_error=float(nominal_surface[opt].mean()),
         nominal_validation_error=float(nominal_surface[val].mean()),
+        reference_time=reference_time,
         date=datetime.date.today().isoformat(),
     )
 
 
-def write(result: CalibrationResult, task: Task, out: str | Path | None = None) -> Path:
+# The shipped reference: positions in units of QUANTUM (10 µm) as int16 (±0.33 m), so
+# that the trajectory a record was fitted to ships small; the rounding moves a mean
+# error by at most QUANTUM / 2.
+QUANTUM = 1e-5  # m
+
+
+def _quantize(trajectory: Trajectory) -> dict[str, np.ndarray]:
+    quantized = {}
+    for name in ("surface", "skeleton"):
+        values = np.round(getattr(trajectory, name) / QUANTUM)
+        if np.abs(values).max() > np.iinfo(np.int16).max:
+            raise ValueError(f"{name} leaves the ±0.33 m range of a shipped reference")
+        quantized[name] = values.astype(np.int16)
+    return quantized
+
+
+def reference_digest(trajectory: Trajectory) -> str:
+    """SHA-256 of a trajectory as shipped (quantized): which reference a record fits."""
+    digest = hashlib.sha256()
+    for values in _quantize(trajectory).values():
+        digest.update(np.ascontiguousarray(values).tobytes())
+    return digest.hexdigest()
+
+
+def save_reference(path: str | Path, trajectory: Trajectory) -> Path:
+    """Write a trajectory compactly (positions rounded to ``QUANTUM``); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, times=trajectory.times, quantum=QUANTUM, **_quantize(trajectory))
+    return path
+
+
+def load_reference(path: str | Path) -> Trajectory:
+    """A trajectory written by :func:`save_reference`."""
+    with np.load(path) as data:
+        quantum = float(data["quantum"])
+        return Trajectory(
+            data["times"],
+            data["surface"].astype(float) * quantum,
+            data["skeleton"].astype(float) * quantum,
+        )
+
+
+def reference_file(task: Task, folder: str | Path | None = None) -> Path:
+    """Where the FEM reference a task's shipped records were fitted to lives."""
+    folder = task.params_file("fem").parent if folder is None else Path(folder)
+    return folder / f"{task.robot}-fem-reference.npz"
+
+
+def write(
+    result: CalibrationResult,
+    task: Task,
+    out: str | Path | None = None,
+    reference: Trajectory | None = None,
+) -> Path:
     """Save the record where the task ships its parameters (or under ``out``), with the
-    error plot beside it; returns the JSON path."""
+    error plot beside it and, given one, the reference it was fitted to (quantized,
+    shared by the backends' records); returns the JSON path."""
     path = (
         task.params_file(result.backend)
         if out is None
         else Path(out) / (f"{result.robot}-{result.backend}.json")
     )
+    if reference is not None:
+        ref_path = save_reference(reference_file(task, path.parent), reference)
+        result.reference = ref_path.name
+        result.reference_sha256 = reference_digest(reference)
     save_params_file(path, result.record())
     result.plot(path.with_suffix(".png"))
     return path

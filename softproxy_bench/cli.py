@@ -140,8 +140,14 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     name = by_robot.get(args.robot.lower(), args.robot.lower())
     task = registry.load_task(name)()
     fem_options = {"resolution": args.fem_resolution} if args.fem_resolution else {}
-    print(f"FEM reference of {task.robot} (computed once, then cached) ...", flush=True)
-    reference = calibration.fem_reference(task, args.dt, fem_options)
+    begin = time.perf_counter()
+    if args.reference:
+        print(f"reference trajectory {args.reference}", flush=True)
+        reference = calibration.load_reference(args.reference)
+    else:
+        print(f"FEM reference of {task.robot} (computed once, then cached) ...", flush=True)
+        reference = calibration.fem_reference(task, args.dt, fem_options)
+    reference_time = time.perf_counter() - begin
     result = calibration.calibrate(
         task,
         args.backend,
@@ -152,10 +158,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         sampler=args.sampler,
         progress=not args.no_progress,
     )
-    path = calibration.write(result, task, args.out)
+    result.reference_time = reference_time
+    path = calibration.write(result, task, args.out, reference)
     print(result.report())
     print(f"parameters {path}")
     print(f"plot       {path.with_suffix('.png')}")
+    print(f"reference  {path.parent / result.reference}")
     return 0
 
 
@@ -213,6 +221,12 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--fem-resolution", type=int, default=None, help="FEM mesh resolution")
     calibrate.add_argument(
         "--out", default=None, help="output folder (default: the task's shipped params/)"
+    )
+    calibrate.add_argument(
+        "--reference",
+        default=None,
+        help="fit to a stored reference trajectory (.npz, e.g. the shipped one) instead of "
+        "computing the FEM's",
     )
     calibrate.add_argument("--no-progress", action="store_true", help="no progress bar")
     calibrate.set_defaults(func=_cmd_calibrate)

@@ -6,6 +6,9 @@ A parameter set is a flat ``{name: value}`` dict in SI units. Names:
 - ``{beam}.young`` (Pa), ``{beam}.mass`` (kg), ``{beam}.damping_time`` (s) per beam;
 - ``{beam}.dof{d}.curvature_max`` (1/m) per bending DoF (its rate limit scales with it,
   so a DoF still sweeps its range in the same time);
+- ``{beam}.dof{d}.ramp_time`` (s) per bending DoF: the time its command takes from 0 to
+  κ_max at the rate limit, κ_max / curvature_rate (how fast the FEM's actuators realize
+  a configuration is a property of theirs that the proxy has to match);
 - ``friction`` (Coulomb coefficient of the robot with the floor and objects).
 
 Every parameter is positive (friction may be 0), so a multiplicative perturbation keeps
@@ -36,6 +39,7 @@ def nominal_params(design: RobotDesign) -> dict[str, float]:
             params[f"{beam.name}.{field}"] = float(getattr(beam, field))
         for d, dof in enumerate(beam.dofs):
             params[f"{beam.name}.dof{d}.curvature_max"] = float(dof.curvature_max)
+            params[f"{beam.name}.dof{d}.ramp_time"] = float(dof.curvature_max / dof.curvature_rate)
     params["friction"] = float(design.friction)
     return params
 
@@ -65,10 +69,12 @@ def apply_params(design: RobotDesign, params: dict[str, float]) -> RobotDesign:
         dofs = []
         for d, dof in enumerate(beam.dofs):
             kappa = params.get(f"{beam.name}.dof{d}.curvature_max", dof.curvature_max)
-            scale = kappa / dof.curvature_max
-            dofs.append(
-                replace(dof, curvature_max=kappa, curvature_rate=dof.curvature_rate * scale)
-            )
+            ramp = params.get(f"{beam.name}.dof{d}.ramp_time")
+            if ramp is None or ramp == dof.curvature_max / dof.curvature_rate:
+                rate = dof.curvature_rate * (kappa / dof.curvature_max)  # exact round trip
+            else:
+                rate = kappa / ramp
+            dofs.append(replace(dof, curvature_max=kappa, curvature_rate=rate))
         beams.append(replace(beam, dofs=tuple(dofs), **changes))
     return replace(design, beams=tuple(beams), friction=params.get("friction", design.friction))
 

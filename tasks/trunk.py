@@ -160,6 +160,28 @@ def trunk_design(n_segments: int = 8) -> RobotDesign:
     )
 
 
+def _cable_curvature_map(design: RobotDesign) -> np.ndarray:
+    """(C, D) matrix of ∂stroke/∂κ, m²: cable c's shortening per unit curvature of bending
+    DoF d in the constant-curvature model, ∫ (p(x)·t_d) dx over the part of DoF d's beam
+    that cable c spans, with p(x) the cable's offset from the axis and t_d the direction
+    DoF d bends toward. The beams run along +x from the base (the Trunk's skeleton)."""
+    starts = np.cumsum([0.0] + [beam.length for beam in design.beams])
+    result = np.zeros((len(design.cables), len(design.bending_dofs)))
+    for c, cable in enumerate(design.cables):
+        path = np.asarray(cable.path)
+        x = np.linspace(path[0, 0], path[-1, 0], 2001)
+        offset = np.column_stack([np.interp(x, path[:, 0], path[:, k]) for k in (1, 2)])
+        d = 0
+        for b, beam in enumerate(design.beams):
+            inside = (x >= starts[b]) & (x <= starts[b + 1])
+            for dof in beam.dofs:
+                toward = np.asarray(dof.toward, dtype=float)[1:]
+                if inside.sum() > 1:
+                    result[c, d] = np.trapezoid(offset[inside] @ toward, x[inside])
+                d += 1
+    return result
+
+
 def _volume() -> float:
     """Volume of the tapered body, m³."""
     r0, r1 = RADIUS_BASE, RADIUS_TIP
@@ -244,6 +266,18 @@ class CubePush(Task):
     robot: ClassVar[str] = "Trunk"
     control_dt: ClassVar[float] = 0.3
     max_episode_steps: ClassVar[int] = 20
+    characteristic_length: ClassVar[float] = LENGTH
+    calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "base_young": ("base_half.young",),
+        "tip_young": ("tip_half.young",),
+        "base_kappa": ("base_half.dof*.curvature_max",),
+        "tip_kappa": ("tip_half.dof*.curvature_max",),
+        "base_ramp": ("base_half.dof*.ramp_time",),
+        "tip_ramp": ("tip_half.dof*.ramp_time",),
+        "damping": ("*.damping_time",),
+        "mass": ("*.mass",),
+        "friction": ("friction",),
+    }
 
     def __init__(
         self,
@@ -259,6 +293,10 @@ class CubePush(Task):
     ) -> None:
         self.design = trunk_design(n_segments)
         self.scene = trunk_scene(floor_friction)
+        # The configuration command is fixed by the nominal design: an env's calibrated
+        # (or noisy) proxy parameters must not change what the FEM is asked to do.
+        self._stroke_map = _cable_curvature_map(self.design)
+        self._kappa_nominal = np.array([d.curvature_max for _, d in self.design.bending_dofs])
         self.goal_x_range = goal_x_range
         self.goal_z_range = goal_z_range
         self.random_cube_start = random_cube_start
@@ -287,6 +325,43 @@ class CubePush(Task):
             return np.append(action[:-1] * kappa_max, base)
         stroke_max = np.array([cable.stroke_max for cable in self.design.cables])
         return np.append((action[:-1] + 1.0) / 2.0 * stroke_max, base)
+
+    def configuration_command(self, action: np.ndarray) -> np.ndarray:
+        """FEM cable strokes and base realizing a proxy-layout action open-loop.
+
+        Constant-curvature inverse kinematics: the commanded pose bends each half with the
+        curvature vector κ = a·κ_max (nominal κ_max) in each plane; a cable at offset
+        r(x) shortens by κ·r(x) per unit length over the part of each half it spans, so
+        its stroke is s = Σ_halves κ·∫ r dx (:func:`_cable_curvature_map`). Agonists
+        (s > 0) pull that much, clipped to stroke_max; antagonists (s < 0) are paid out
+        by |s| (negative strokes of the FEM backend): slack while the body bends toward
+        the pose, taut where it reaches it — which is what bends the tip back in an
+        S-shape, through the long cable whose base-half part is lengthened. The base
+        takes the proxy's own base command.
+        """
+        action = np.asarray(action, dtype=float)
+        stroke_max = np.array([cable.stroke_max for cable in self.design.cables])
+        strokes = self._stroke_map @ (action[:-1] * self._kappa_nominal)
+        base = self.command(action, "proxy")[-1]
+        return np.append(np.clip(strokes, -stroke_max, stroke_max), base)
+
+    def calibration_actions(self) -> np.ndarray:
+        """Proxy-layout actions (one per env step) of extreme and resting configurations,
+        base held at 0: each bending DoF alone at ±1 and ±0.5, both halves together and
+        in S-shapes in each plane, and both planes at once; rest between poses; every
+        configuration held two env steps (0.3 s to reach the target, 0.3 s to settle)."""
+        b_y, b_z, t_y, t_z = np.eye(4)
+        poses = [a * e for e in (b_y, b_z, t_y, t_z) for a in (1.0, -1.0, 0.5, -0.5)]
+        for y, z in ((b_y, t_y), (b_z, t_z)):
+            poses += [y + z, -(y + z), y - z, z - y]
+        poses += [s * (b_y + t_y) + c * (b_z + t_z) for s in (1, -1) for c in (1, -1)]
+        rest = np.zeros(4)
+        sequence = [rest]
+        for pose in poses:
+            sequence += [pose, rest]
+        configurations = np.repeat(np.array(sequence), 2, axis=0)
+        base = np.ones((len(configurations), 1))  # action +1: the base at 0, its rest
+        return np.hstack([configurations, base])
 
     # Episode -----------------------------------------------------------------------------
     def reset(self, sim: Simulation, rng: np.random.Generator) -> None:

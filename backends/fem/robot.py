@@ -48,7 +48,11 @@ class FEMRobot:
     """A design's faithful FEM model in its scene (see the module docstring).
 
     Command layout: one stroke per cable (m, ``design.cables`` order), then the base
-    position (m); targets are clipped to [0, stroke_max] and the base range.
+    position (m); targets are clipped to [−stroke_max, stroke_max] and the base range.
+    A positive stroke s pulls the cable in (ℓ(x) ≤ ℓ₀ − s); a negative one pays it out:
+    the cable may lengthen by |s| before it pulls — what an antagonist needs while the
+    body bends away from it (the shared configuration command,
+    ``Task.configuration_command``). The FEM env's own action maps to [0, stroke_max].
 
     Args:
         design: the robot; ``design.body`` gives the meshed geometry.
@@ -130,7 +134,7 @@ class FEMRobot:
         self._contact_nodes = boundary[~fixed[boundary]]
         self.bodies = {obj.name: RigidBody(obj, np.asarray(scene.gravity)) for obj in scene.objects}
         self._rate = np.array([c.rate for c in design.cables] + [design.base.rate])
-        self._low = np.array([0.0] * len(design.cables) + [design.base.range[0]])
+        self._low = np.array([-c.stroke_max for c in design.cables] + [design.base.range[0]])
         self._high = np.array([c.stroke_max for c in design.cables] + [design.base.range[1]])
         self.margin, self.pgs_tol, self.passes = contact_margin, pgs_tol, passes
         self.reset()
