@@ -1,0 +1,125 @@
+"""Calibration of the Trunk proxy: the shared configuration command, recovery of known
+parameters, the shipped parameter records and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from softproxy_bench.tasks.trunk import CubePush
+
+import softproxy_bench  # noqa: F401
+from softproxy_bench import calibration, cli
+from softproxy_bench.params import load_params_file, nominal_params
+
+BACKENDS = ("mujoco", "pybullet")
+
+
+class ShortTrunk(CubePush):
+    """The Trunk with a short calibration trajectory: rest, two poses that load both
+    halves in both planes, rest (two env steps each)."""
+
+    def calibration_actions(self) -> np.ndarray:
+        poses = [[0, 0, 0, 0], [1, 0, 1, 0], [0, 0, 0, 0], [0, -0.5, 0, 1], [0, 0, 0, 0]]
+        return np.hstack([np.repeat(np.array(poses, float), 2, axis=0), np.ones((10, 1))])
+
+
+def test_configuration_command_is_constant_curvature_inverse_kinematics():
+    task = CubePush()
+    stroke_max = np.array([c.stroke_max for c in task.design.cables])
+    rest = task.configuration_command(np.array([0, 0, 0, 0, 1.0]))
+    np.testing.assert_array_equal(rest, np.zeros(9))  # straight, base at 0
+    # Base half toward +y: the +y cables pull, the −y ones are paid out as much.
+    base_y = task.configuration_command(np.array([1, 0, 0, 0, 1.0]))[:8]
+    assert base_y[0] > 0 and base_y[4] > 0 and base_y[[1, 3, 5, 7]] == pytest.approx(0)
+    np.testing.assert_allclose(base_y[[2, 6]], -base_y[[0, 4]])
+    # κ·∫r dx of the short cable over its 91 mm: r = 10 mm − 0.041 x.
+    kappa = task.design.beams[0].dofs[0].curvature_max
+    assert base_y[4] == pytest.approx(kappa * (0.010 * 0.091 - 0.041 * 0.091**2 / 2), rel=1e-3)
+    # Tip half only: the short cables do not reach it.
+    tip_z = task.configuration_command(np.array([0, 0, 0, 1, 1.0]))[:8]
+    assert tip_z[1] > 0 > tip_z[3] and tip_z[4:] == pytest.approx(0)
+    # S-shape: the long cable's base-half shortening outweighs its tip-half lengthening.
+    s_shape = task.configuration_command(np.array([1, 0, -1, 0, 1.0]))[:8]
+    assert 0 < s_shape[0] < base_y[0] and s_shape[2] < 0
+    # Strokes stay in the FEM's range; the base follows the proxy's base command.
+    corner = task.configuration_command(np.array([1, 1, 1, 1, -1.0]))
+    assert np.all(np.abs(corner[:8]) <= stroke_max + 1e-12) and corner[8] == -0.2
+    # The FEM env's own actuation still maps actions to [0, stroke_max].
+    assert np.all(task.command(-np.ones(9), "fem")[:8] == 0)
+
+
+@pytest.mark.parametrize(("action", "axis", "sign"), [(0, 1, 1), (1, 2, -1), (3, 2, 1)])
+def test_fem_env_configuration_bends_toward_the_commanded_side(action, axis, sign):
+    env = gym.make(
+        "Trunk-FEM-v0", command="configuration", dt=0.03, backend_options={"resolution": 1}
+    )
+    assert env.action_space == gym.make("Trunk-Proxy-v0").action_space
+    env.reset(seed=0)
+    rest = env.unwrapped.simulation.skeleton_points()[-1]
+    command = np.zeros(5, np.float32)
+    command[action], command[-1] = sign, 1.0
+    for _ in range(2):
+        env.step(command)
+    tip = env.unwrapped.simulation.skeleton_points()[-1]
+    assert sign * (tip - rest)[axis] > 0.03  # m: the tip swings by centimetres
+    env.close()
+
+
+def test_calibration_recovers_known_proxy_parameters():
+    """A proxy fitted to the same proxy with known scales of its stiffness and curvature
+    limits finds them (gravity sag tells the stiffness apart from the pre-curvature)."""
+    task = ShortTrunk()
+    groups = {"young": ("*.young",), "kappa": ("*.curvature_max",)}
+    truth = {"young": 1.6, "kappa": 0.7}
+    nominal = nominal_params(task.design)
+    reference = calibration.proxy_trajectory(
+        task, "mujoco", calibration.group_params(nominal, groups, truth)
+    )
+    result = calibration.calibrate(
+        task, "mujoco", trials=30, seed=0, reference=reference, groups=groups
+    )
+    for group, scale in truth.items():
+        assert result.scales[group] == pytest.approx(scale, rel=0.05), result.scales
+    assert result.validation_error < 0.1 * result.nominal_validation_error
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_shipped_parameters_reproduce_their_validation_error(backend):
+    """The record's parameters, run on the reference it was fitted to (shipped beside it,
+    quantized to 10 µm), give the validation error it records; envs load them."""
+    task = CubePush()
+    path = task.params_file(backend)
+    record = load_params_file(path)
+    reference_path = path.parent / record["reference"]
+    reference = calibration.load_reference(reference_path)
+    assert calibration.reference_digest(reference) == record["reference_sha256"]
+    surface, skeleton = calibration.proxy_errors(task, backend, record["params"], reference)
+    opt, val = calibration.split(len(surface))
+    assert surface[val].mean() == pytest.approx(record["validation_error"], abs=2e-5)
+    assert surface[opt].mean() == pytest.approx(record["optimization_error"], abs=2e-5)
+    assert skeleton[val].mean() == pytest.approx(record["skeleton_validation_error"], abs=2e-5)
+    assert record["validation_error"] < record["nominal_validation_error"]
+    env = gym.make("Trunk-Proxy-v0", backend=backend)
+    assert env.reset(seed=0)[1]["params"] == record["params"]
+    nominal = gym.make("Trunk-Proxy-v0", backend=backend, params="nominal")
+    assert nominal.reset(seed=0)[1]["params"] == nominal_params(CubePush().design)
+
+
+def test_cli_calibrate_writes_record_plot_and_reference(tmp_path, monkeypatch, capsys):
+    task = ShortTrunk()
+    reference = calibration.proxy_trajectory(task, "mujoco", {})
+    monkeypatch.setattr(calibration, "fem_reference", lambda *args, **kwargs: reference)
+    monkeypatch.setattr(cli.registry, "load_task", lambda name: ShortTrunk)
+    argv = ["calibrate", "Trunk", "--trials", "2", "--sampler", "tpe", "--out", str(tmp_path)]
+    assert cli.main([*argv, "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "% of length" in out and "validation" in out
+    record = json.loads((tmp_path / "Trunk-mujoco.json").read_text())
+    assert record["trials"] == 2 and record["seed"] == 0 and record["date"]
+    assert set(record["params"]) == set(nominal_params(task.design))
+    assert (tmp_path / "Trunk-mujoco.png").stat().st_size > 0
+    shipped = calibration.load_reference(tmp_path / record["reference"])
+    np.testing.assert_allclose(shipped.surface, reference.surface, atol=calibration.QUANTUM)
