@@ -18,6 +18,10 @@ Choices beyond the reference, written down here as the brief asks:
   radius × length): ≈ 20 1/m for the base half (short + long cables), ≈ 26 1/m for the
   tip half (long cable). Calibration against the FEM refines all of these. The curvature
   rate limit is κ_max per 0.3 s, the time a cable needs for its full stroke.
+- Proxy envs load the calibrated parameters shipped in ``params/Trunk-{backend}.json``
+  (``leaderboards/calibration.md``); ``params="nominal"`` gives the values above. The
+  calibration drives the FEM by ``CubePush.configuration_command`` (constant-curvature
+  inverse kinematics of the cables), which uses these nominal κ_max.
 - ``d_face`` of the contact reward is measured from the nearest skeleton state point.
 """
 
