@@ -17,13 +17,17 @@ def env_cases() -> list[tuple[str, str]]:
 
 
 # The contract tests do not depend on resolution: FEM envs run on a coarse mesh at the
-# largest benchmarked dt so the registry-wide suite stays fast.
-FAST_KWARGS = {"fem": {"dt": 0.03, "backend_options": {"resolution": 1}}}
+# largest benchmarked dt so the registry-wide suite stays fast (by ID, else by fidelity).
+FAST_KWARGS = {
+    "fem": {"dt": 0.03, "backend_options": {"resolution": 1}},
+    "Multigait-FEM-v0": {"dt": 0.03, "backend_options": {"resolution": 0.5}},
+}
 
 
 def fast_kwargs(env_id: str) -> dict:
     """Keywords that make ``env_id`` cheap to step in tests."""
-    return dict(FAST_KWARGS.get(registry.env_ids()[env_id][1], {}))
+    fidelity = registry.env_ids()[env_id][1]
+    return dict(FAST_KWARGS.get(env_id, FAST_KWARGS.get(fidelity, {})))
 
 
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:

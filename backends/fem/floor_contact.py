@@ -5,40 +5,39 @@ candidate nodes (N·s), p the cavity pressures (Pa), G the volume gradients ∂V
 floor is the plane z = z₀ (normal +z), so each contact's frame is the DOF axes: normal z,
 tangents x, y. With q = x + h v the predicted end-of-step position:
 
-- **Non-penetration, exactly** (an active set): an active node's normal DOF is prescribed
-  so that it ends on the floor, its reaction is λ_z ≥ 0; nodes with λ_z < 0 are released
-  first, and only when none pulls are the nodes that would end more than ``gap_tol``
-  below the floor taken in (doing both at once cycled).
+- **Non-penetration within a stated gap** ``dhat`` (m), by IPC's barrier (Li et al. 2020):
+  each candidate node adds κ b(d) to the step's energy, b(d) = −(d − d̂)² ln(d/d̂) for
+  0 < d < d̂ (zero beyond), d its end-of-step height above the floor lowered by d̂ — so a
+  node never crosses the floor and touches it within d̂ below its nominal height. κ (N/m)
+  is set once, as stiff as the body there: h²κ b''(d̂/2) = the mean diagonal of A on the
+  candidates' normal DOFs; the contact point moves by less than d̂ whatever κ.
 - **Coulomb friction, smoothed at a stated velocity tolerance** ``eps_v`` (m/s), as in IPC
   (Li et al. 2020): the tangential impulse is λ_t = −μ λ_z f(‖v_t‖) v_t/‖v_t‖ with
   f(s) = 2s/ε − s²/ε² below ε and 1 above, v_t the end-of-step tangential velocity. Above
   ε it is Coulomb's sliding law exactly; below, a sticking node creeps at less than ε
   (ε·h per step) instead of being locked. The bound's λ_z is the node's normal impulse of
-  the previous step (lagged by one step, as IPC lags it by one solve; updating it inside
-  the iteration made the active set cycle); a node that just touched has no friction for
-  that one step.
+  the previous step (lagged by one step, as IPC lags it by one solve); a node that just
+  touched has no friction for that one step.
 - **Cavity volumes, exactly**: V(x_new) = V_rest + ΔV linearized at q, the pressure its
-  multiplier, by a K × K Schur complement on the same factor.
+  multiplier, by a K × K Schur complement on each factor.
 
-For a given active set, Δv minimizes the step's convex energy
-E(Δv) = ½ Δvᵀ A Δv − bᵀ Δv + Σ μ λ_z D(‖v_t‖) (D' = f) on the prescribed and cavity
-constraints: Newton's method with its exact Hessian (A plus a 2 × 2 positive semidefinite
-block per touching node) and a backtracking line search on E — plain Newton overshot
-between sticking and sliding, the lagged-viscosity fixed point crawled (rate → 1 at the
-rim of the cone). Prescribed DOFs are eliminated symmetrically, keeping A's sparsity
-pattern (rows and columns zeroed, the diagonal kept), so every factorization reuses
-PARDISO's symbolic analysis. One Newton iteration is one factorization; the step stops
-when the active set is unchanged and the Newton step moves no tangential velocity by
-more than ``rtol`` · ``eps_v``. More than ``max_iter`` factorizations raise
-:class:`ContactNotConverged`. No penalty stiffness enters: the only tolerance with a
-physical meaning is ``eps_v``.
+Δv minimizes the step's energy, smooth and convex on the constraints,
+E(Δv) = ½ Δvᵀ A Δv − bᵀ Δv + κ Σ b(d) + Σ μ λ_z D(‖v_t‖) (D' = f), on the cavity rows:
+Newton's method with its exact Hessian (A plus a diagonal normal term and a 2 × 2 positive
+semidefinite friction block per candidate, which keeps A's sparsity pattern, so every
+factorization reuses PARDISO's symbolic analysis) and a backtracking line search on E that
+never lets a node reach the floor. One Newton iteration is one factorization; the step
+stops when Newton's step moves no DOF by more than ``xtol`` (m, over the step h). More than
+``max_iter`` factorizations raise :class:`ContactNotConverged`. No penalty stiffness sets
+the answer: its tolerances are ``dhat`` (m) and ``eps_v`` (m/s).
 
 Why not the alternatives (measured on the Multigait, 3 070 nodes, 522 on the floor): PGS in
 constraint space needs W = H A⁻¹ Hᵀ, 1 566 back-substitutions per step (1.2 s); ADMM on
 the node velocities missed 1e-7 m after 3 000 iterations on the first inflation step (one
 ρ per node cannot match the 5 MPa bottom layer and the soft body's modes); the exact
 stick/slide active set (the unsmoothed Coulomb cone) kept 10–40 nodes switching between
-sticking and sliding without settling.
+sticking and sliding without settling; an exact active set for the normal with this
+friction cycled between releasing and taking in nodes on fast inflations (dt = 0.03 s).
 
 Units: m, s, kg, N, Pa.
 """
@@ -66,7 +65,7 @@ class FloorSolve:
     Attributes:
         velocity_change: (N, 3) Δv, m/s.
         impulses: (C, 3) contact impulses of the candidates (x, y, z), N·s.
-        active: (C,) whether each candidate touches the floor.
+        active: (C,) whether each candidate touches the floor (within d̂).
         pressures: (K,) cavity pressures, Pa (relative to the outside).
         iterations: factorizations used.
     """
@@ -95,6 +94,18 @@ def _dissipation(v_t: np.ndarray, scale: np.ndarray, eps: float):
     return float(scale @ potential), -(scale * f_over_s)[:, None] * v_t, hessian
 
 
+def _barrier(d: np.ndarray, dhat: float):
+    """IPC's b(d) = −(d − d̂)² ln(d/d̂) on 0 < d < d̂ (zero beyond) and its first two
+    derivatives, elementwise (d in m)."""
+    inside = d < dhat
+    x = np.where(inside, d, dhat)
+    r, log = x - dhat, np.log(x / dhat)
+    b = np.where(inside, -r * r * log, 0.0)
+    b1 = np.where(inside, -2.0 * r * log - r * r / x, 0.0)
+    b2 = np.where(inside, -2.0 * log - 4.0 * r / x + r * r / (x * x), 0.0)
+    return b, b1, b2
+
+
 class FloorContact:
     """The floor z = ``height`` under a free-floating FEM body (module docstring).
 
@@ -105,8 +116,8 @@ class FloorContact:
         height: the floor's z, m.
         mu: friction coefficient.
         eps_v: friction's smoothing velocity, m/s.
-        rtol: convergence tolerance on the tangential velocities, relative to eps_v.
-        gap_tol: penetration below which a free node is not taken in, m.
+        dhat: the barrier's gap, m.
+        xtol: Newton stops when its step moves no DOF by more than this over h, m.
         max_iter: cap on factorizations per step.
     """
 
@@ -118,9 +129,9 @@ class FloorContact:
         height: float,
         mu: float,
         eps_v: float = 1e-4,
-        rtol: float = 1e-2,
-        gap_tol: float = 1e-7,
-        max_iter: int = 20,
+        dhat: float = 1e-5,
+        xtol: float = 1e-9,
+        max_iter: int = 30,
     ) -> None:
         if matrix.shape != (3 * n_nodes, 3 * n_nodes):
             raise ValueError("FloorContact needs every DOF free (a floating body)")
@@ -128,7 +139,10 @@ class FloorContact:
             raise ValueError(f"eps_v must be > 0 m/s, got {eps_v}")
         self.n_nodes, self.solver = n_nodes, solver
         self.height, self.mu, self.eps_v = float(height), float(mu), float(eps_v)
-        self.rtol, self.gap_tol, self.max_iter = rtol, gap_tol, max_iter
+        if not dhat > 0:
+            raise ValueError(f"dhat must be > 0 m, got {dhat}")
+        self.dhat, self.xtol, self.max_iter = float(dhat), float(xtol), max_iter
+        self._kappa: float | None = None  # N/m, set at the first solve from A
         self._rows = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
         self._cols = matrix.indices.astype(np.int64)
         self._C = sp.csr_array((matrix.data.copy(), matrix.indices, matrix.indptr), matrix.shape)
@@ -144,15 +158,13 @@ class FloorContact:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the warm start."""
-        self._active = np.zeros(self.n_nodes, dtype=bool)
+        """Forget the lagged normal impulses."""
         self._normal = np.zeros(self.n_nodes)
 
-    def warm_state(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._active.copy(), self._normal.copy()
+    def warm_state(self) -> np.ndarray:
+        return self._normal.copy()
 
-    def set_warm_state(self, active, normal) -> None:
-        self._active = np.array(active, dtype=bool)
+    def set_warm_state(self, normal) -> None:
         self._normal = np.array(normal, dtype=float)
 
     def gaps(self, positions: np.ndarray) -> np.ndarray:
@@ -183,99 +195,90 @@ class FloorContact:
         c = np.asarray(candidates, dtype=np.int64)
         n3 = 3 * self.n_nodes
         q = positions + h * velocities
-        # The normal Δv that lands a node on the floor at the end of the step.
-        landing = -(q[c, 2] - self.height) / h
-        active = self._active[c] | (landing > 0)
-        # The friction bound μ λ_z takes the normal impulse of the previous step, fixed
-        # within this one: iterating it with the active set cycled.
-        lagged = self._normal[c].copy()
-        normal = lagged
+        zdof, tdof = 3 * c + 2, 3 * c[:, None] + np.arange(2)
+        rows_t = tdof.ravel()
+        # d = end-of-step height above the floor lowered by d̂.
+        d0 = q[c, 2] - self.height + self.dhat
+        if self._kappa is None:
+            scale = float(np.mean(A.data[self._diagonal[2::3]]))
+            self._kappa = scale / (h * h * _barrier(np.array([self.dhat / 2]), self.dhat)[2][0])
+        kappa = self._kappa
+        bound = self.mu * self._normal[c]
         k = len(gradients)
         G = np.zeros((k, n3))
         for i, (nodes, grad) in enumerate(gradients):
             G[i, (3 * nodes[:, None] + np.arange(3)).ravel()] = grad.ravel()
         errors = np.zeros(k) if volume_errors is None else np.asarray(volume_errors, float)
-        zdof = 3 * c + 2
-        tdof = 3 * c[:, None] + np.arange(2)
+        # Start where every candidate is above the floor: a node the free motion would
+        # take below it keeps half its current height instead.
         dv = np.zeros(n3)
-        C = self._C
-        bound = self.mu * lagged
-        rows_t = tdof.ravel()
+        start = positions[c, 2] - self.height + self.dhat
+        if (start <= 0).any():
+            raise ContactNotConverged("floor contact: a node started below the floor")
+        low = d0 <= 0.5 * start
+        dv[zdof[low]] = (0.5 * start[low] - d0[low]) / h
 
         def energy(x: np.ndarray) -> float:
-            on = np.where(active, bound, 0.0)
-            potential, _, _ = _dissipation(velocities[c, :2] + x[tdof], on, self.eps_v)
-            return 0.5 * float(x @ (A @ x)) - float(b @ x) + potential
+            d = d0 + h * x[zdof]
+            if (d <= 0).any():
+                return np.inf
+            friction, _, _ = _dissipation(velocities[c, :2] + x[tdof], bound, self.eps_v)
+            return (
+                0.5 * float(x @ (A @ x))
+                - float(b @ x)
+                + kappa * float(_barrier(d, self.dhat)[0].sum())
+                + friction
+            )
 
+        C = self._C
+        pressures = np.zeros(k)
         iterations = 0
         for iteration in range(1, self.max_iter + 1):
             iterations = iteration
-            # Land the touching nodes first: Newton's step then keeps them there.
-            dv[zdof[active]] = landing[active]
-            on = np.where(active, bound, 0.0)
-            _, friction, hessian = _dissipation(velocities[c, :2] + dv[tdof], on, self.eps_v)
-            prescribed = np.zeros(n3, dtype=bool)
-            prescribed[zdof[active]] = True
-            # Newton: (A + H_f) δ = b + λ_t − A dv on the free DOFs, δ = 0 on the prescribed.
+            d = d0 + h * dv[zdof]
+            _, b1, b2 = _barrier(d, self.dhat)
+            _, friction, hessian = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
             C.data[:] = A.data
             C.data[self._blocks[c].reshape(-1)] += hessian.reshape(-1)
+            C.data[self._diagonal[zdof]] += kappa * h * h * b2
             rhs = b - A @ dv
             rhs[rows_t] += friction.ravel()
-            diag = C.data[self._diagonal]
-            rhs[prescribed] = 0.0
-            C.data[prescribed[self._rows] | prescribed[self._cols]] = 0.0
-            C.data[self._diagonal[prescribed]] = diag[prescribed]
+            rhs[zdof] -= kappa * h * b1
             self.solver.factorize(C)
             delta = self.solver.solve(rhs)
-            pressures = np.zeros(k)
             if k:
-                Gf = G.copy()
-                Gf[:, prescribed] = 0.0
-                Y = self.solver.solve(Gf.T)
+                Y = self.solver.solve(G.T)
                 pressures = np.linalg.solve(h * h * (G @ Y), errors - h * (G @ (dv + delta)))
                 delta = delta + h * (Y @ pressures)
             if not np.isfinite(delta).all():
                 raise ContactNotConverged("floor contact: non-finite velocities")
-            # From a point on the cavity rows, δ stays on them and descends E: backtrack
-            # on E. Off them (the first step, or after the landing moved), the full step
-            # restores them.
-            alpha = 1.0
-            on_rows = (
-                not k
-                or np.abs(h * (G @ dv) - errors).max()
-                <= 1e-9 * np.abs(errors).max(initial=1e-300) + 1e-15
+            # Stay above the floor: at most 90 % of the way to it in one step.
+            down = delta[zdof] < 0
+            alpha = min(
+                1.0, 0.9 * float(np.min(d[down] / (-h * delta[zdof][down]), initial=np.inf))
             )
-            if on_rows:
+            on_rows = not k or np.abs(h * (G @ dv) - errors).max() <= 1e-9 * max(
+                np.abs(errors).max(), 1e-15
+            )
+            if on_rows:  # δ stays on the cavity rows and descends E: backtrack on E
                 e0 = energy(dv)
-                slack = 1e-12 * abs(e0)  # round-off: a converged step may not lower E
-                while alpha > 1e-3 and energy(dv + alpha * delta) > e0 + slack:
+                slack = 1e-12 * abs(e0)
+                while alpha > 1e-6 and energy(dv + alpha * delta) > e0 + slack:
                     alpha *= 0.5
-            dv = dv + alpha * delta
-            moved = float(np.abs(delta[tdof]).max(initial=0.0))
-            on = np.where(active, bound, 0.0)
-            _, friction_new, _ = _dissipation(velocities[c, :2] + dv[tdof], on, self.eps_v)
-            reaction = A @ dv - b - h * (G.T @ pressures)
-            lam_n = np.where(active, reaction[zdof], 0.0)
-            gap_end = q[c, 2] + h * dv[zdof] - self.height
-            pulling = active & (lam_n < 0)
-            if pulling.any():
-                new_active = active & ~pulling
-            else:
-                new_active = active | (gap_end < -self.gap_tol)
-            settled = np.array_equal(new_active, active) and moved <= self.rtol * self.eps_v
-            active = new_active
-            normal = np.maximum(lam_n, 0.0)
-            if settled:
+            if h * np.abs(delta).max() <= self.xtol:  # converged, whatever round-off lets E do
+                dv = dv + delta
                 break
+            dv = dv + alpha * delta
         else:
             raise ContactNotConverged(
-                f"floor contact: not settled after {self.max_iter} factorizations "
-                f"({len(c)} candidates, {int(active.sum())} touching); raise max_iter"
+                f"floor contact: Newton not converged after {self.max_iter} factorizations "
+                f"({len(c)} candidates); raise max_iter"
             )
-        impulses = np.column_stack([friction_new, lam_n])
-        impulses[~active] = 0.0
-        self._active = np.zeros(self.n_nodes, dtype=bool)
-        self._active[c] = active
+        d = d0 + h * dv[zdof]
+        lam_n = -h * kappa * _barrier(d, self.dhat)[1]
+        _, friction, _ = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
+        impulses = np.column_stack([friction, lam_n])
+        active = lam_n > 0
         self._normal = np.zeros(self.n_nodes)
-        self._normal[c] = normal
+        self._normal[c] = lam_n
         return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations)

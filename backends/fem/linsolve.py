@@ -12,6 +12,7 @@ and :func:`make_solver` builds one by name, listing the valid names on a typo.
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Callable
 from importlib.util import find_spec
 from typing import Protocol
@@ -182,6 +183,10 @@ class Pardiso:
         import pypardiso
 
         self._solver = pypardiso.PyPardisoSolver(mtype=2)
+        # One thread: MKL's threaded PARDISO sums in a varying order, so two runs of one
+        # seed differed at 1e-13 (the Multigait's determinism test); the benchmarks run
+        # on one core anyway. Domain 4 is MKL_DOMAIN_PARDISO.
+        self._solver.libmkl.MKL_Domain_Set_Num_Threads(ctypes.c_int(1), ctypes.c_int(4))
         self._upper: sp.csr_matrix | None = None
         self._upper_entries: np.ndarray | None = None
 

@@ -52,14 +52,14 @@ class PneumaticRobot:
         scene: must have a floor; objects are not supported.
         dt: time step, s.
         resolution: mesh refinement of :func:`.slab.slab_mesh` (spacings 4 mm in plane
-            and 2 mm through the thickness at 1, divided by the resolution).
+            and 2 mm through the thickness at 1, divided by the resolution): 3 070 nodes
+            at 1, 1 040 at 0.5 (the chambers' walls are always resolved).
         solver: linear solver name, None for the default.
         rayleigh: (α 1/s, β s) Rayleigh damping.
         contact_margin: floor distance at x + h v below which a boundary node is a
             contact candidate, m.
         eps_v: friction's smoothing velocity (a sticking node creeps slower), m/s.
-        contact_rtol: contact convergence tolerance, relative to the largest normal
-            impulse.
+        dhat: the contact barrier's gap: nodes rest within it below the floor's height, m.
         contact_max_iter: cap on the contact solver's factorizations per step; exceeding
             it raises SimulationDiverged.
     """
@@ -76,13 +76,13 @@ class PneumaticRobot:
         design: RobotDesign,
         scene: Scene,
         dt: float = 0.01,
-        resolution: int = 1,
+        resolution: float = 1.0,
         solver: str | None = None,
         rayleigh: tuple[float, float] = (0.1, 0.1),
         contact_margin: float = 1e-3,
         eps_v: float = 1e-4,
-        contact_rtol: float = 1e-3,
-        contact_max_iter: int = 20,
+        dhat: float = 1e-5,
+        contact_max_iter: int = 30,
     ) -> None:
         if not self.supports(design):
             raise ValueError(
@@ -103,7 +103,7 @@ class PneumaticRobot:
             rayleigh=rayleigh,
             contact_margin=contact_margin,
             eps_v=eps_v,
-            contact_rtol=contact_rtol,
+            dhat=dhat,
             contact_max_iter=contact_max_iter,
         )
         body = design.body
@@ -139,7 +139,7 @@ class PneumaticRobot:
             height=float(floor.point[2]),
             mu=design.friction,
             eps_v=eps_v,
-            rtol=contact_rtol,
+            dhat=dhat,
             max_iter=contact_max_iter,
         )
         # Contact candidates: the outer surface's nodes (a cavity's walls are inside).
@@ -263,5 +263,5 @@ class PneumaticRobot:
         positions, velocities, time = state["fem"]
         self.fem.set_state(positions, velocities)
         self.fem._time = time
-        self.contact.set_warm_state(*state["warm"])
+        self.contact.set_warm_state(state["warm"])
         self.__dict__.update(state["robot"])

@@ -198,7 +198,7 @@ def _triangulate(body: SlabBody, cavities: Sequence[Cavity], h: float, max_round
 def slab_mesh(
     body: SlabBody,
     cavities: Sequence[Cavity] = (),
-    resolution: int = 1,
+    resolution: float = 1.0,
     spacing: float = 4e-3,
     vertical_spacing: float = 2e-3,
 ) -> SlabMesh:
@@ -207,7 +207,7 @@ def slab_mesh(
     Args:
         body: footprint, thickness, bottom layer.
         cavities: the closed chambers (boxes in their limbs' frames).
-        resolution: refinement (>= 1): the spacings are divided by it, so doubling it
+        resolution: refinement (> 0): the spacings are divided by it, so doubling it
             doubles the nodes per dimension.
         spacing: in-plane element size at resolution 1, m (every interval between two
             edges of a limb or cavity gets at least one element).
@@ -217,8 +217,8 @@ def slab_mesh(
     Raises:
         ValueError: if a cavity is not a closed box inside the solid at this resolution.
     """
-    if resolution < 1:
-        raise ValueError(f"resolution must be >= 1, got {resolution}")
+    if not resolution > 0:
+        raise ValueError(f"resolution must be > 0, got {resolution}")
     # A row of chambers is meshed as one box cavity per chamber; their surfaces are then
     # gathered per design cavity (connected chambers share one pressure).
     owner = [c for c, cavity in enumerate(cavities) for _ in range(cavity.chambers)]

@@ -1,0 +1,38 @@
+"""The FEM backend plugin: one entry point for every body the FEM core can mesh."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from softproxy_bench.design import RobotDesign, Scene
+
+from .pneumatic import PneumaticRobot
+from .robot import FEMRobot
+
+__all__ = ["FEMBackend"]
+
+# Which FEM model builds which design, in order of preference.
+_MODELS = (FEMRobot, PneumaticRobot)
+
+
+class FEMBackend:
+    """Builds the faithful FEM model of a design: :class:`.robot.FEMRobot` for a cable-driven
+    tapered cylinder (the Trunk), :class:`.pneumatic.PneumaticRobot` for a floating slab body
+    with cavities (the Multigait). Keywords go to that model's constructor (``resolution``,
+    ``solver``, ``rayleigh``, …; see each one's docstring)."""
+
+    fidelity = "fem"
+
+    @staticmethod
+    def supports(design: RobotDesign) -> bool:
+        """Whether one of the FEM models meshes the design's body."""
+        return any(model.supports(design) for model in _MODELS)
+
+    def __new__(cls, design: RobotDesign, scene: Scene, dt: float = 0.01, **options: Any):
+        for model in _MODELS:
+            if model.supports(design):
+                return model(design, scene, dt, **options)
+        raise ValueError(
+            f"design {design.name!r}: the FEM backend meshes a TaperedCylinderBody (cables) "
+            f"or a floating SlabBody (cavities), got {type(design.body).__name__}"
+        )
