@@ -1,0 +1,115 @@
+"""The pneumatic Multigait on the FEM: floor contact, friction, cavities (coarse mesh)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
+from softproxy_bench.tasks.multigait import GAIT, WalkForward
+
+RESOLUTION = 0.5  # 1 040 nodes: the physics asserted here does not need the fine mesh
+DT = 0.03
+
+
+def robot(friction: float = 0.7) -> tuple[WalkForward, PneumaticRobot]:
+    task = WalkForward(friction=friction)
+    return task, PneumaticRobot(task.design, task.scene, dt=DT, resolution=RESOLUTION)
+
+
+def mass_centre(sim: PneumaticRobot) -> np.ndarray:
+    return sim.fem.masses @ sim.fem.positions / sim.fem.masses.sum()
+
+
+def test_resting_body_is_carried_by_the_floor_within_the_barrier_gap():
+    """At rest on the floor, the normal impulses carry the weight (Σ λ_z / h = m g to
+    0.5 %), no node sinks below the floor by more than the barrier's gap d̂, and the
+    body does not slide (friction holds it: creep < ε_v · t)."""
+    task, sim = robot()
+    start = mass_centre(sim)
+    sim.step(round(0.6 / DT))
+    weight = task.design.mass * 9.81
+    carried = sim.last_solve.impulses[:, 2].sum() / DT
+    assert carried == pytest.approx(weight, rel=5e-3)
+    assert sim.fem.positions[:, 2].min() > -sim.contact.dhat
+    drift = np.hypot(*(mass_centre(sim) - start)[:2])
+    assert drift < sim.contact.eps_v * sim.time
+
+
+def test_friction_impulses_stay_in_the_coulomb_cone():
+    """During inflation (rear legs, then the centre) every contact impulse satisfies
+    ‖λ_t‖ ≤ μ λ_z of its lagged normal impulse, and λ_z ≥ 0."""
+    task, sim = robot()
+    for action in GAIT[:2]:
+        sim.actuate(task.command(np.asarray(action), "fem"))
+        for _ in range(round(0.6 / DT)):
+            lagged = sim.contact.warm_state()
+            sim.step(1)
+            solve = sim.last_solve
+            impulses = sim.contact_impulses
+            tangential = np.hypot(impulses[:, 0], impulses[:, 1])
+            assert np.all(impulses[:, 2] >= 0)
+            assert np.all(tangential <= task.design.friction * lagged * (1 + 1e-9) + 1e-15)
+            assert solve.iterations <= sim.contact.max_iter
+
+
+def test_without_friction_the_mass_centre_does_not_move_horizontally():
+    """With μ = 0 no horizontal force acts on the body, so its mass centre keeps its x and
+    y through a whole gait cycle (to 0.1 µm, 1e-6 of its length: round-off and the
+    Newton tolerance), whatever the cavities do."""
+    task, sim = robot(friction=0.0)
+    start = mass_centre(sim)
+    for action in GAIT:
+        sim.actuate(task.command(np.asarray(action), "fem"))
+        sim.step(round(0.6 / DT))
+    moved = mass_centre(sim) - start
+    assert np.abs(moved[:2]).max() < 1e-7
+
+
+def test_cavity_volume_tracks_the_command():
+    """Inflating the rear pair to their largest growth, each reaches the commanded volume
+    growth within 5 % of its range, and the cavities held at rest stay within 5 %."""
+    task, sim = robot()
+    sim.actuate(task.command(np.array([-1.0, -1.0, 1.0]), "fem"))
+    sim.step(round(0.6 / DT))
+    growth = sim.volume_growth()
+    commanded = sim.commanded_volumes
+    span = np.array([c.volume_max for c in task.design.cavities])
+    np.testing.assert_array_equal(commanded, [0, 0, 0, span[3], span[4]])
+    assert np.all(np.abs(growth - commanded) <= 0.05 * span)
+    assert np.all(sim.pressures[3:] > 0)  # the inflated ones push
+
+
+def leg_curvature(sim: PneumaticRobot, design, leg: str) -> float:
+    """Curvature (1/m, negative: the tip curls down) of a leg's bottom centreline: twice
+    the quadratic coefficient of its nodes' height over their rest distance along it."""
+    limb = design.body.limb(leg)
+    rest, now = sim.mesh.nodes, sim.fem.positions
+    s, t = limb.local(rest[:, :2])
+    line = (np.abs(t) < 0.004) & (rest[:, 2] < 1e-9) & (s > 0.004) & (s < limb.length)
+    return 2.0 * np.polyfit(s[line], now[line, 2], 2)[0]
+
+
+def test_stiff_bottom_layer_turns_inflation_into_a_downward_curl():
+    """Weightless and clear of the floor, the front-left cavity inflated alone to
+    1.5e-6 m³ (default mesh, dt = 0.01 s, 0.6 s) curls its leg down; with the bottom
+    layer as soft as the body the same inflation bends it up instead (the roof then
+    stretches less than the floor it balloons). Measured: −8.4 and +23 1/m; the volume
+    growth within 0.1 % of the range."""
+    from dataclasses import replace
+
+    from softproxy_bench.design import Floor, Scene
+
+    weightless = Scene(gravity=(0.0, 0.0, 0.0), floor=Floor((0.0, 0.0, -1.0), (0.0, 0.0, 1.0)))
+    design = WalkForward().design
+    soft = replace(design, body=replace(design.body, bottom_material=design.material))
+    curvature = {}
+    for name, variant in (("stiff", design), ("soft", soft)):
+        sim = PneumaticRobot(variant, weightless, dt=0.01, resolution=1)
+        command = np.zeros(5)
+        command[1] = variant.cavities[1].volume_max
+        sim.actuate(command)
+        sim.step(60)
+        assert abs(sim.volume_growth()[1] - command[1]) < 0.05 * command[1]
+        curvature[name] = leg_curvature(sim, variant, "front_left")
+    assert curvature["stiff"] < -5.0, curvature
+    assert curvature["soft"] > 0.0, curvature
