@@ -5,7 +5,7 @@
 
 ``SCRIPTED`` maps a robot name to its heuristic; the ``scripted`` agent picks the entry for
 the environment's robot. The Multigait robot's gait cycle (a fixed periodic sequence of
-cavity inflations) joins this table as ``"Multigait": MultigaitGait`` when that robot lands.
+cavity inflations) is :class:`MultigaitGait`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,14 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["SCRIPTED", "RandomAgent", "RandomPolicy", "ScriptedAgent", "TrunkPush"]
+__all__ = [
+    "SCRIPTED",
+    "MultigaitGait",
+    "RandomAgent",
+    "RandomPolicy",
+    "ScriptedAgent",
+    "TrunkPush",
+]
 
 
 class RandomPolicy:
@@ -164,8 +171,31 @@ class RandomAgent:
         return RandomPolicy(env.action_space, seed)
 
 
+class MultigaitGait:
+    """The task's gait cycle, open loop: one group switch per env step (``task.gait``, as
+    (centre, front, rear) ±1), restarted by ``reset``. With ``symmetric=False`` each group's
+    value drives both of its cavities."""
+
+    name = "scripted"
+
+    def __init__(self, env: gym.Env) -> None:
+        task = env.unwrapped.task
+        self.gait = np.asarray(task.gait, dtype=np.float32)
+        if env.action_space.shape == (5,):  # (centre, front left, front right, rear l, r)
+            self.gait = self.gait[:, [0, 1, 1, 2, 2]]
+        self.step = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.step = 0
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action = self.gait[self.step % len(self.gait)]
+        self.step += 1
+        return action.copy()
+
+
 #: Robot name → heuristic class taking the env (its task's design gives the geometry).
-SCRIPTED: dict[str, type] = {"Trunk": TrunkPush}
+SCRIPTED: dict[str, type] = {"Trunk": TrunkPush, "Multigait": MultigaitGait}
 
 
 class ScriptedAgent:

@@ -264,15 +264,21 @@ def evaluate(
 
 
 def markdown_table(results: Sequence[EvaluationResult]) -> str:
-    """A markdown table of results: success, final distance, return, length."""
+    """A markdown table of results: success, final distance (Trunk) or distance walked
+    (Multigait), return, length."""
+    walked = any("forward_distance" in r.final for r in results)
+    label = "walked (mm)" if walked else "final distance (mm)"
     lines = [
-        "| policy | env | episodes (seeds) | success | final distance (mm) | return | length |",
+        f"| policy | env | episodes (seeds) | success | {label} | return | length |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         seeds = f"{r.episodes} ({r.seed}–{r.seed + r.episodes - 1})"
+        distance = (
+            r.final.get("forward_distance", float("nan")) if walked else r.mean_final_distance
+        )
         lines.append(
             f"| {r.policy} | {r.env_id} | {seeds} | {100 * r.success_rate:.0f} % | "
-            f"{1000 * r.mean_final_distance:.1f} | {r.mean_return:.2f} | {r.mean_length:.1f} |"
+            f"{1000 * distance:.2f} | {r.mean_return:.4f} | {r.mean_length:.1f} |"
         )
     return "\n".join(lines)

@@ -372,6 +372,7 @@ class WalkForward(Task):
     control_dt: ClassVar[float] = 0.6
     max_episode_steps: ClassVar[int] = 12
     random_start: ClassVar[bool] = False
+    gait: ClassVar[tuple[tuple[float, float, float], ...]]  # set below: GAIT
     characteristic_length: ClassVar[float] = 0.136  # m, the length along x
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "spine_young": ("spine_*.young", "connector_*.young"),
@@ -490,3 +491,4 @@ GAIT: tuple[tuple[float, float, float], ...] = (
     (-1.0, 1.0, -1.0),
     (-1.0, -1.0, -1.0),
 )
+WalkForward.gait = GAIT

@@ -190,3 +190,15 @@ def test_cli_evaluate_prints_table(capsys):
     assert cli.main(["evaluate", ID, "--agent", "random", "--episodes", "2", "--seed", "3"]) == 0
     out = capsys.readouterr().out
     assert "| random |" in out and "success" in out
+
+
+def test_scripted_gait_walks_the_multigait_proxy_forward():
+    """The scripted agent plays the task's gait: it walks forward over an episode (12
+    steps), farther than random actions, and restarts its cycle per episode."""
+
+    env = gym.make("Multigait-Proxy-v0")
+    scripted = registry.load_agent("scripted").policy(env)
+    walked = evaluate(env, scripted, episodes=2, seed=0).final["forward_distance"]
+    random = registry.load_agent("random").policy(env, seed=0)
+    wandered = evaluate(env, random, episodes=3, seed=0).final["forward_distance"]
+    assert walked > 1e-3 and walked > wandered
