@@ -91,13 +91,13 @@ def test_bimaterial_bar_stretches_as_springs_in_series():
 
 
 def test_resting_multigait_carries_its_weight_on_the_floor():
-    """At rest on the floor (exact active-set contact): no penetration, the normal
-    impulses carry the weight, the state points stay 0.72 mm above the floor."""
+    """At rest on the floor (barrier contact): nodes at most the barrier's gap below the
+    floor, the normal impulses carry the weight, the state points stay 0.72 mm above."""
     from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
 
     sim = PneumaticRobot(DESIGN, multigait_scene(), dt=0.03, resolution=1)
     sim.step(10)
-    assert sim.fem.positions[:, 2].min() > -1e-9
+    assert sim.fem.positions[:, 2].min() > -sim.contact.dhat
     weight = DESIGN.mass * 9.81
     assert sim.last_solve.impulses[:, 2].sum() / sim.dt == pytest.approx(weight, rel=1e-3)
     assert sim.skeleton_points()[:, 2] == pytest.approx(0.72e-3, abs=0.05e-3)
