@@ -111,7 +111,9 @@ class FloorContact:
 
     Args:
         n_nodes: nodes N; every DOF is free.
-        matrix: the step matrix A whose pattern every later A shares.
+        matrix: the step matrix A whose pattern every later A shares (at rest: it also
+            sets the barrier's κ).
+        dt: the step h, s.
         solver: the linear solver the modified matrix is factorized with.
         height: the floor's z, m.
         mu: friction coefficient.
@@ -125,13 +127,14 @@ class FloorContact:
         self,
         n_nodes: int,
         matrix: sp.csr_array,
+        dt: float,
         solver: LinearSolver,
         height: float,
         mu: float,
         eps_v: float = 1e-4,
         dhat: float = 1e-5,
         xtol: float = 1e-9,
-        max_iter: int = 30,
+        max_iter: int = 60,
     ) -> None:
         if matrix.shape != (3 * n_nodes, 3 * n_nodes):
             raise ValueError("FloorContact needs every DOF free (a floating body)")
@@ -142,7 +145,10 @@ class FloorContact:
         if not dhat > 0:
             raise ValueError(f"dhat must be > 0 m, got {dhat}")
         self.dhat, self.xtol, self.max_iter = float(dhat), float(xtol), max_iter
-        self._kappa: float | None = None  # N/m, set at the first solve from A
+        # κ (N/m): h²κ b''(d̂/2) = the mean diagonal of A on the normal DOFs.
+        normal_diagonal = float(np.mean(matrix.diagonal()[2::3]))
+        b2 = _barrier(np.array([self.dhat / 2]), self.dhat)[2][0]
+        self.kappa = normal_diagonal / (dt * dt * b2)
         self._rows = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
         self._cols = matrix.indices.astype(np.int64)
         self._C = sp.csr_array((matrix.data.copy(), matrix.indices, matrix.indptr), matrix.shape)
@@ -158,14 +164,17 @@ class FloorContact:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the lagged normal impulses."""
+        """Forget the lagged normal impulses and the last step's Δv."""
         self._normal = np.zeros(self.n_nodes)
+        self._last_dv = np.zeros(3 * self.n_nodes)
 
-    def warm_state(self) -> np.ndarray:
-        return self._normal.copy()
+    def warm_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._normal.copy(), self._last_dv.copy()
 
-    def set_warm_state(self, normal) -> None:
+    def set_warm_state(self, state) -> None:
+        normal, last_dv = state
         self._normal = np.array(normal, dtype=float)
+        self._last_dv = np.array(last_dv, dtype=float)
 
     def gaps(self, positions: np.ndarray) -> np.ndarray:
         """(N,) heights of points above the floor, m."""
@@ -199,23 +208,21 @@ class FloorContact:
         rows_t = tdof.ravel()
         # d = end-of-step height above the floor lowered by d̂.
         d0 = q[c, 2] - self.height + self.dhat
-        if self._kappa is None:
-            scale = float(np.mean(A.data[self._diagonal[2::3]]))
-            self._kappa = scale / (h * h * _barrier(np.array([self.dhat / 2]), self.dhat)[2][0])
-        kappa = self._kappa
+        kappa = self.kappa
         bound = self.mu * self._normal[c]
         k = len(gradients)
         G = np.zeros((k, n3))
         for i, (nodes, grad) in enumerate(gradients):
             G[i, (3 * nodes[:, None] + np.arange(3)).ravel()] = grad.ravel()
         errors = np.zeros(k) if volume_errors is None else np.asarray(volume_errors, float)
-        # Start where every candidate is above the floor: a node the free motion would
-        # take below it keeps half its current height instead.
-        dv = np.zeros(n3)
+        # Start from the last step's Δv (motion is smooth: fewer Newton steps), where every
+        # candidate stays above the floor: a node it would take below keeps half its
+        # current height instead.
+        dv = self._last_dv.copy()
         start = positions[c, 2] - self.height + self.dhat
         if (start <= 0).any():
             raise ContactNotConverged("floor contact: a node started below the floor")
-        low = d0 <= 0.5 * start
+        low = d0 + h * dv[zdof] <= 0.5 * start
         dv[zdof[low]] = (0.5 * start[low] - d0[low]) / h
 
         def energy(x: np.ndarray) -> float:
@@ -281,4 +288,5 @@ class FloorContact:
         active = lam_n > 0
         self._normal = np.zeros(self.n_nodes)
         self._normal[c] = lam_n
+        self._last_dv = dv.copy()
         return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations)

@@ -82,7 +82,7 @@ class PneumaticRobot:
         contact_margin: float = 1e-3,
         eps_v: float = 1e-4,
         dhat: float = 1e-5,
-        contact_max_iter: int = 30,
+        contact_max_iter: int = 60,
     ) -> None:
         if not self.supports(design):
             raise ValueError(
@@ -135,6 +135,7 @@ class PneumaticRobot:
         self.contact = FloorContact(
             self.mesh.n_nodes,
             A,
+            dt,
             self.fem.solver,
             height=float(floor.point[2]),
             mu=design.friction,
