@@ -46,6 +46,7 @@ __all__ = [
     "Trajectory",
     "calibrate",
     "fem_reference",
+    "group_names",
     "group_params",
     "load_reference",
     "proxy_errors",
@@ -61,8 +62,8 @@ __all__ = [
 
 # Search range of each group's scale (low, high); log-uniform.
 SCALE_RANGE: dict[str, tuple[float, float]] = {
-    "young": (0.2, 10.0),
-    "kappa": (0.25, 2.0),
+    "young": (0.2, 30.0),
+    "kappa": (0.05, 2.0),
     "damping": (0.3, 3.0),
     "mass": (0.5, 2.0),
     "friction": (0.5, 1.5),
@@ -166,13 +167,18 @@ def snapshot_errors(proxy: Trajectory, reference: Trajectory) -> tuple[np.ndarra
     return surface, skeleton
 
 
+def group_names(nominal: dict[str, float], patterns: tuple[str, ...]) -> list[str]:
+    """The parameter names a group's fnmatch patterns match."""
+    return [n for n in nominal if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
+
+
 def group_params(
     nominal: dict[str, float], groups: dict[str, tuple[str, ...]], scales: dict[str, float]
 ) -> dict[str, float]:
     """The nominal parameters with each group's names (fnmatch patterns) × its scale."""
     params = dict(nominal)
     for group, patterns in groups.items():
-        names = [n for n in nominal if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
+        names = group_names(nominal, patterns)
         if not names:
             raise ValueError(f"calibration group {group!r} matches no parameter: {patterns}")
         for name in names:
@@ -417,6 +423,12 @@ def calibrate(
     scales = dict(study.best_params)
     params = group_params(nominal, groups, scales)
     surface, skeleton = errors(params)
+    # The record holds what was fitted (and any start that is not the design's own): a
+    # parameter no group covers stays the design's, so a task argument that sets it (the
+    # Multigait's friction) keeps its effect in an env that loads the record.
+    fitted = {n for patterns in groups.values() for n in group_names(nominal, patterns)}
+    design = nominal_params(task.design)
+    params = {n: v for n, v in params.items() if n in fitted or v != design[n]}
     nominal_surface, _ = errors(nominal)
     wall_time = time.perf_counter() - start
     return CalibrationResult(

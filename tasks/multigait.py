@@ -382,8 +382,10 @@ class WalkForward(Task):
         "damping": ("*.damping_time",),
         "spine_mass": ("spine_*.mass", "connector_*.mass"),
         "leg_mass": ("leg_*.mass",),
-        "friction": ("friction",),
     }
+    # Not friction: μ is the task's argument, the FEM's as much as the proxy's (the
+    # calibration trajectory does not tell it apart: fitting it moved the error by 1 %),
+    # and a record that held it would override ``friction=`` (μ = 0 included).
 
     def __init__(
         self,
@@ -435,13 +437,20 @@ class WalkForward(Task):
 
     def calibration_actions(self) -> np.ndarray:
         """Rest, each group alone, pairs, all on, and back to rest: two env steps each
-        (the first reaches the target in 0.3 s, the second holds it)."""
+        (the first reaches the target in 0.3 s, the second holds it); then one cycle of
+        the gait, one env step per switch as the task plays it (the transitions between
+        loaded poses and the forward slip that walking is made of; with ``symmetric=False``
+        each cavity of a group takes the group's value). 25 env steps, 50 snapshots, 10
+        of them for the fit."""
         n = 3 if self.symmetric else len(CAVITIES)
         on = np.eye(n) * 2.0 - 1.0
         poses = [-np.ones(n), *on]
         poses += [np.maximum(on[i], on[j]) for i in range(n) for j in range(i + 1, n)]
         poses += [np.ones(n), -np.ones(n)]
-        return np.repeat(np.array(poses), 2, axis=0)
+        gait = np.array(self.gait)
+        if not self.symmetric:  # (centre, front, rear) -> (centre, fl, fr, rl, rr)
+            gait = gait[:, [0, 1, 1, 2, 2]]
+        return np.vstack([np.repeat(np.array(poses), 2, axis=0), gait])
 
     # Episode -----------------------------------------------------------------------------
     def _track(self, sim: Simulation) -> None:
