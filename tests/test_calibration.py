@@ -1,5 +1,5 @@
-"""Calibration of the Trunk proxy: the shared configuration command, recovery of known
-parameters, the shipped parameter records and the CLI."""
+"""Calibration of the proxies: the Trunk's shared configuration command, recovery of known
+parameters, the shipped parameter records (Trunk and Multigait) and the CLI."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from softproxy_bench.tasks.multigait import WalkForward
 from softproxy_bench.tasks.trunk import CubePush
 
 import softproxy_bench  # noqa: F401
@@ -15,6 +16,7 @@ from softproxy_bench import calibration, cli
 from softproxy_bench.params import load_params_file, nominal_params
 
 BACKENDS = ("mujoco", "pybullet")
+TASKS = {"Trunk-Proxy-v0": CubePush, "Multigait-Proxy-v0": WalkForward}
 
 
 class ShortTrunk(CubePush):
@@ -70,7 +72,9 @@ def test_fem_env_configuration_bends_toward_the_commanded_side(action, axis, sig
 
 def test_calibration_recovers_known_proxy_parameters():
     """A proxy fitted to the same proxy with known scales of its stiffness and curvature
-    limits finds them (gravity sag tells the stiffness apart from the pre-curvature)."""
+    limits finds them (gravity sag tells the stiffness apart from the pre-curvature).
+    50 trials in SCALE_RANGE's box (young 0.2–30, kappa 0.05–2): 30 sufficed in the
+    narrower one (0.2–10, 0.25–2), 40 leave young 15 % off."""
     task = ShortTrunk()
     groups = {"young": ("*.young",), "kappa": ("*.curvature_max",)}
     truth = {"young": 1.6, "kappa": 0.7}
@@ -79,18 +83,21 @@ def test_calibration_recovers_known_proxy_parameters():
         task, "mujoco", calibration.group_params(nominal, groups, truth)
     )
     result = calibration.calibrate(
-        task, "mujoco", trials=30, seed=0, reference=reference, groups=groups
+        task, "mujoco", trials=50, seed=0, reference=reference, groups=groups
     )
     for group, scale in truth.items():
         assert result.scales[group] == pytest.approx(scale, rel=0.05), result.scales
     assert result.validation_error < 0.1 * result.nominal_validation_error
+    # The result holds the fitted parameters only: the others stay the design's.
+    assert set(result.params) == {n for n in nominal if n.endswith(("young", "curvature_max"))}
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_shipped_parameters_reproduce_their_validation_error(backend):
+@pytest.mark.parametrize("name", TASKS)
+def test_shipped_parameters_reproduce_their_validation_error(name, backend):
     """The record's parameters, run on the reference it was fitted to (shipped beside it,
     quantized to 10 µm), give the validation error it records; envs load them."""
-    task = CubePush()
+    task = TASKS[name]()
     path = task.params_file(backend)
     record = load_params_file(path)
     reference_path = path.parent / record["reference"]
@@ -102,10 +109,23 @@ def test_shipped_parameters_reproduce_their_validation_error(backend):
     assert surface[opt].mean() == pytest.approx(record["optimization_error"], abs=2e-5)
     assert skeleton[val].mean() == pytest.approx(record["skeleton_validation_error"], abs=2e-5)
     assert record["validation_error"] < record["nominal_validation_error"]
-    env = gym.make("Trunk-Proxy-v0", backend=backend)
-    assert env.reset(seed=0)[1]["params"] == record["params"]
-    nominal = gym.make("Trunk-Proxy-v0", backend=backend, params="nominal")
-    assert nominal.reset(seed=0)[1]["params"] == nominal_params(CubePush().design)
+    assert record["validation_error_percent"] <= 3.0  # the goal: ≤ 3 % of the length
+    # An env loads the record over the design's own values (a record holds what was
+    # fitted: the Multigait's friction stays the task's).
+    design = nominal_params(TASKS[name]().design)
+    env = gym.make(name, backend=backend)
+    assert env.reset(seed=0)[1]["params"] == {**design, **record["params"]}
+    nominal = gym.make(name, backend=backend, params="nominal")
+    assert nominal.reset(seed=0)[1]["params"] == design
+
+
+def test_multigait_record_leaves_friction_to_the_task():
+    """The Multigait's μ is the task's argument: the shipped records do not fit it, so
+    ``friction=0`` still turns friction off in an env that loads them."""
+    for backend in BACKENDS:
+        assert "friction" not in load_params_file(WalkForward().params_file(backend))["params"]
+    env = gym.make("Multigait-Proxy-v0", friction=0.0)
+    assert env.reset(seed=0)[1]["params"]["friction"] == 0.0
 
 
 def test_cli_calibrate_writes_record_plot_and_reference(tmp_path, monkeypatch, capsys):
