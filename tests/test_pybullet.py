@@ -303,10 +303,14 @@ def test_multigait_rests_on_the_floor():
     sim.close()
 
 
-def multigait_trajectory(backend: str, sequence=GAIT, steps: int = 12, **kwargs):
+def multigait_trajectory(backend: str, sequence=GAIT, steps: int = 12, params="nominal", **kwargs):
     """State points after reset and after each of ``steps`` env steps of ``sequence``, and
-    the forward distance walked (m)."""
-    env = gym.make("Multigait-Proxy-v0", backend=backend, max_episode_steps=steps, **kwargs)
+    the forward distance walked (m). The design's own parameters, as the figures below
+    were measured (the calibrated proxies, fitted to a FEM that does not walk with this
+    gait, walk 0.02–0.09 mm a cycle, and each backend has its own)."""
+    env = gym.make(
+        "Multigait-Proxy-v0", backend=backend, max_episode_steps=steps, params=params, **kwargs
+    )
     env.reset(seed=0)
     sim = env.unwrapped.simulation
     points = [sim.skeleton_points().copy()]
@@ -353,7 +357,7 @@ def test_multigait_is_deterministic():
     first, _ = multigait_trajectory("pybullet", steps=3)
     second, _ = multigait_trajectory("pybullet", steps=3)
     np.testing.assert_array_equal(first, second)
-    env = gym.make("Multigait-Proxy-v0", backend="pybullet")
+    env = gym.make("Multigait-Proxy-v0", backend="pybullet", params="nominal")
     for _ in range(2):
         env.reset(seed=1)
         sim = env.unwrapped.simulation
