@@ -41,6 +41,35 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
             "val_episodes": 0,
             "val_every": 10_000,  # env steps
         },
+        # 12-step episodes of 0.6 s, a deterministic start and on/off groups; whole
+        # episodes per rollout. σ₀ = 0.37: at σ₀ = 1 the stochastic policy walked 4.5 mm an
+        # episode through its noise while its mean action stood still (0.03 mm).
+        "Multigait": {
+            "n_envs": 2,
+            "timesteps": 60_000,
+            "n_steps": 240,
+            "batch_size": 120,
+            "n_epochs": 10,
+            "learning_rate": 3e-4,
+            "gamma": 0.99,
+            "gae_lambda": 0.95,
+            "clip_range": 0.2,
+            "ent_coef": 0.0,
+            "max_grad_norm": 0.5,
+            "target_kl": None,
+            "net_arch": [64, 64],
+            "activation": "tanh",
+            "log_std_init": -1.0,
+            "norm_reward": True,
+            "clip_obs": 10.0,
+            "checkpoint_every": 20_000,
+            "bc_episodes": 0,
+            "bc_epochs": 100,
+            "bc_noise": 0.005,
+            "bc_dagger_rounds": 0,
+            "val_episodes": 0,
+            "val_every": 10_000,
+        },
         # 20-step episodes of 0.3 s: a shorter horizon than the default, small steps.
         # 20-step episodes of 0.3 s: a short horizon. The proxy's 4.2 g cube is flung by
         # command noise of 1 % of the base range, so exploration from scratch throws it away:
