@@ -421,12 +421,15 @@ class MujocoProxy(SkinnedProxy):
                 self.data.ctrl.copy(),
                 self._commanded.copy(),
                 self._target.copy(),
+                # The contact solver starts from the last step's accelerations: without
+                # them a copy drifts from its original at round-off (1e-15 m/s).
+                self.data.qacc_warmstart.copy(),
             ),
         }
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["design"], state["scene"], state["dt"])
-        time, qpos, qvel, ctrl, commanded, target = state["state"]
+        time, qpos, qvel, ctrl, commanded, target, warmstart = state["state"]
         self.data.time, self.data.qpos[:], self.data.qvel[:], self.data.ctrl[:] = (
             time,
             qpos,
@@ -436,3 +439,4 @@ class MujocoProxy(SkinnedProxy):
         self._commanded, self._target = commanded, target
         self._frames_changed()
         mujoco.mj_forward(self.model, self.data)
+        self.data.qacc_warmstart[:] = warmstart
