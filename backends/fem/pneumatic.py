@@ -15,11 +15,11 @@ Each step of dt:
 2. the implicit-Euler system A Δv = b is linearized at the current state
    (:meth:`FEMSimulation.linearize_step`);
 3. the floor contacts of the outer surface's nodes within ``contact_margin`` of the
-   floor at x + h v (non-penetration exactly, Coulomb friction μ = ``design.friction``
-   smoothed below ``eps_v`` m/s) and the cavity volumes V_c(x_new) = V_c,rest + ΔV_c
-   (bilateral: the pressure p_c is the multiplier, linearized at x + h v) are solved
-   together (:mod:`.floor_contact`: an active set for the normal, Newton for the
-   friction, a Schur complement for the cavities; no penalty stiffness);
+   floor at x + h v (non-penetration within ``dhat`` m by IPC's barrier, Coulomb friction
+   μ = ``design.friction`` smoothed below ``eps_v`` m/s) and the cavity volumes
+   V_c(x_new) = V_c,rest + ΔV_c (bilateral: the pressure p_c is the multiplier,
+   linearized at x + h v) are solved together (:mod:`.floor_contact`: Newton with a line
+   search on the step's convex energy, a Schur complement for the cavities);
 4. the step is committed.
 
 Observables: :attr:`commanded_volumes` (m³), :meth:`volume_growth` (achieved ΔV, m³),
