@@ -320,6 +320,19 @@ def multigait_scene() -> Scene:
     )
 
 
+# ROBOTS.md's gait as group switches (centre, front, rear): rear on, centre on, centre on,
+# front on, rear off, centre off, front off — then rear on again starts the next cycle.
+GAIT: tuple[tuple[float, float, float], ...] = (
+    (-1.0, -1.0, 1.0),
+    (1.0, -1.0, 1.0),
+    (1.0, -1.0, 1.0),
+    (1.0, 1.0, 1.0),
+    (1.0, 1.0, -1.0),
+    (-1.0, 1.0, -1.0),
+    (-1.0, -1.0, -1.0),
+)
+
+
 class WalkForward(Task):
     """Multigait-{Proxy,FEM}-v0: walk forward (+x) on the floor.
 
@@ -372,7 +385,7 @@ class WalkForward(Task):
     control_dt: ClassVar[float] = 0.6
     max_episode_steps: ClassVar[int] = 12
     random_start: ClassVar[bool] = False
-    gait: ClassVar[tuple[tuple[float, float, float], ...]]  # set below: GAIT
+    gait: ClassVar[tuple[tuple[float, float, float], ...]] = GAIT
     characteristic_length: ClassVar[float] = 0.136  # m, the length along x
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "spine_young": ("spine_*.young", "connector_*.young"),
@@ -487,17 +500,3 @@ class WalkForward(Task):
         self._track(sim)
         x = float(self._current[1][0])
         return {"x_position": x, "forward_distance": x - self._x_start}
-
-
-# ROBOTS.md's gait as group switches (centre, front, rear): rear on, centre on, centre on,
-# front on, rear off, centre off, front off — then rear on again starts the next cycle.
-GAIT: tuple[tuple[float, float, float], ...] = (
-    (-1.0, -1.0, 1.0),
-    (1.0, -1.0, 1.0),
-    (1.0, -1.0, 1.0),
-    (1.0, 1.0, 1.0),
-    (1.0, 1.0, -1.0),
-    (-1.0, 1.0, -1.0),
-    (-1.0, -1.0, -1.0),
-)
-WalkForward.gait = GAIT
