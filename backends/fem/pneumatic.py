@@ -33,9 +33,9 @@ import numpy as np
 
 from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
 from softproxy_bench.simulation import SimulationDiverged
-from softproxy_bench.skeleton import Skeleton
 
 from .cavity import CavitySurface
+from .embedding import design_embeddings
 from .floor_contact import ContactNotConverged, FloorContact
 from .simulation import FEMSimulation
 from .simulation import SimulationDiverged as FEMDiverged
@@ -147,24 +147,11 @@ class PneumaticRobot:
         boundary = self.mesh.boundary_faces()
         inner = np.unique(np.concatenate(slab.cavity_faces)) if slab.cavity_faces else []
         self._contact_nodes = np.setdiff1d(np.unique(boundary), inner)
-        skeleton = Skeleton.from_design(design)
-        j, k, w = skeleton.points_along(design.n_state_points)
-        rest_points = (1 - w[:, None]) * skeleton.positions[j] + w[:, None] * skeleton.positions[k]
-        self._state_map = self._barycentric(rest_points)
-        self._surface_map = self._barycentric(design.surface.vertices)
+        self._state_map, self._surface_map = design_embeddings(self.mesh, design)
         self._rate = np.array([c.rate for c in design.cavities])
         self._high = np.array([c.volume_max for c in design.cavities])
         self.margin = contact_margin
         self.reset()
-
-    def _barycentric(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tets, weights = self.mesh.locate(points)
-        return self.mesh.tets[tets], weights
-
-    @staticmethod
-    def _map(mapping: tuple[np.ndarray, np.ndarray], positions: np.ndarray) -> np.ndarray:
-        nodes, weights = mapping
-        return np.einsum("kj,kjd->kd", weights, positions[nodes])
 
     # Simulation protocol -------------------------------------------------------------------
     @property
@@ -230,10 +217,10 @@ class PneumaticRobot:
         self.fem.finish_step(velocity_change=result.velocity_change)
 
     def skeleton_points(self) -> np.ndarray:
-        return self._map(self._state_map, self.fem.positions)
+        return self._state_map(self.fem.positions)
 
     def surface_vertices(self) -> np.ndarray:
-        return self._map(self._surface_map, self.fem.positions)
+        return self._surface_map(self.fem.positions)
 
     def object_pose(self, name: str) -> np.ndarray:
         raise KeyError(f"no object {name!r}: the {self.design.name} scene has no objects")

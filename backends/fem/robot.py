@@ -26,7 +26,6 @@ import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene, TaperedCylinderBody
 from softproxy_bench.simulation import SimulationDiverged
-from softproxy_bench.skeleton import Skeleton
 
 from .cables import EmbeddedCable
 from .contact import (
@@ -36,6 +35,7 @@ from .contact import (
     add_node_body_contacts,
     solve_constraints,
 )
+from .embedding import design_embeddings
 from .mesh import TetMesh
 from .rigid import RigidBody
 from .simulation import FEMSimulation
@@ -123,11 +123,7 @@ class FEMRobot:
         )
         self._base_rest = self.mesh.nodes[self.fem.fixed_nodes].copy()
         self.cables = [EmbeddedCable(self.mesh, cable.path) for cable in design.cables]
-        skeleton = Skeleton.from_design(design)
-        j, k, w = skeleton.points_along(design.n_state_points)
-        rest_points = (1 - w[:, None]) * skeleton.positions[j] + w[:, None] * skeleton.positions[k]
-        self._state_map = self._barycentric(rest_points)
-        self._surface_map = self._barycentric(design.surface.vertices)
+        self._state_map, self._surface_map = design_embeddings(self.mesh, design)
         fixed = np.zeros(self.mesh.n_nodes, dtype=bool)
         fixed[self.fem.fixed_nodes] = True
         boundary = np.unique(self.mesh.boundary_faces())
@@ -138,15 +134,6 @@ class FEMRobot:
         self._high = np.array([c.stroke_max for c in design.cables] + [design.base.range[1]])
         self.margin, self.pgs_tol, self.passes = contact_margin, pgs_tol, passes
         self.reset()
-
-    def _barycentric(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tets, weights = self.mesh.locate(points)
-        return self.mesh.tets[tets], weights
-
-    @staticmethod
-    def _map(mapping: tuple[np.ndarray, np.ndarray], positions: np.ndarray) -> np.ndarray:
-        nodes, weights = mapping
-        return np.einsum("kj,kjd->kd", weights, positions[nodes])
 
     # Simulation protocol -------------------------------------------------------------------
     @property
@@ -270,10 +257,10 @@ class FEMRobot:
         self._time += h
 
     def skeleton_points(self) -> np.ndarray:
-        return self._map(self._state_map, self.fem.positions)
+        return self._state_map(self.fem.positions)
 
     def surface_vertices(self) -> np.ndarray:
-        return self._map(self._surface_map, self.fem.positions)
+        return self._surface_map(self.fem.positions)
 
     def object_pose(self, name: str) -> np.ndarray:
         return self._body(name).pose
