@@ -29,8 +29,8 @@ PHASES = (
     ("assemble + factor + free motion", "simulation.py", "prepare_step"),
     ("gather constraint rows", "robot.py", "_gather"),
     ("compliance W = h H A⁻¹ Hᵀ", "contact.py", "compliance"),
+    ("… of which responses A⁻¹ Hᵀ (cached per contact DOF)", "simulation.py", "response"),
     ("projected Gauss–Seidel", "contact.py", "solve_pgs"),
-    ("impulse response A⁻¹ p", "simulation.py", "velocity_response"),
     ("commit", "simulation.py", "finish_step"),
 )
 

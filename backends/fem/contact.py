@@ -23,6 +23,7 @@ small (tens of rows), so W is dense.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,6 +38,7 @@ Motion = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 __all__ = [
     "ConstraintSet",
+    "ConstraintSolution",
     "PGSResult",
     "add_body_floor_contacts",
     "add_floor_contacts",
@@ -65,6 +67,7 @@ class ConstraintSet:
     _cols: list[int] = field(default_factory=list)
     _vals: list[float] = field(default_factory=list)
     _rigid: dict[int, np.ndarray] = field(default_factory=dict)
+    _fem_jacobian: sp.csr_array | None = None
 
     @property
     def n_rows(self) -> int:
@@ -110,10 +113,12 @@ class ConstraintSet:
             self._row(q[k], None if fem is None else fem[k], None if rigid is None else rigid[k])
 
     def fem_jacobian(self) -> sp.csr_array:
-        """(m, 3N) Jacobian on the FEM DOFs."""
-        return sp.csr_array(
-            (self._vals, (self._rows, self._cols)), shape=(self.n_rows, self.n_fem_dofs)
-        )
+        """(m, 3N) Jacobian on the FEM DOFs (built once, when the rows are complete)."""
+        if self._fem_jacobian is None or self._fem_jacobian.shape[0] != self.n_rows:
+            self._fem_jacobian = sp.csr_array(
+                (self._vals, (self._rows, self._cols)), shape=(self.n_rows, self.n_fem_dofs)
+            )
+        return self._fem_jacobian
 
     def rigid_jacobian(self) -> np.ndarray:
         """(m, 6·B) Jacobian on the rigid bodies' (v, ω)."""
@@ -395,22 +400,43 @@ def add_node_body_contacts(
         )
 
 
+class ConstraintSolution(NamedTuple):
+    """What :func:`solve_constraints` found.
+
+    Attributes:
+        fem_impulses: (N, 3) generalized impulses on the FEM nodes, N·s.
+        rigid_impulses: (6·B,) impulses on the rigid bodies' (v, ω), N·s and N·m·s.
+        result: the PGS result, None when there were no rows.
+        compliance: (m, m) W, m/(N·s), None when there were no rows.
+        velocity_change: (N, 3) A⁻¹ of ``fem_impulses``, m/s (zero on fixed nodes).
+    """
+
+    fem_impulses: np.ndarray
+    rigid_impulses: np.ndarray
+    result: PGSResult | None
+    compliance: np.ndarray | None
+    velocity_change: np.ndarray
+
+
 def compliance(
     system: StepSystem, rows: ConstraintSet, bodies: list[RigidBody], motions: list[Motion]
-) -> np.ndarray:
-    """W = h (G A⁻¹ Gᵀ + G_r M⁻¹ G_rᵀ), (m, m) m/(N·s), with the step's factorization."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """W = h (G A⁻¹ Gᵀ + G_r M⁻¹ G_rᵀ), (m, m) m/(N·s), with the step's factorization,
+    and Y = A⁻¹ Gᵀ (n_free, m) on the free DOFs."""
     h = system.dt
     G = rows.fem_jacobian()
     G_r = rows.rigid_jacobian()
     W = np.zeros((rows.n_rows, rows.n_rows))
+    Y = np.zeros((len(system.free_dofs), rows.n_rows))
     if G.nnz:
-        W += h * system.compliance(G)
+        Y = system.response(G)
+        W += h * np.asarray(G[:, system.free_dofs] @ Y)
     if bodies:
         inverse = np.zeros((rows.n_rigid_dofs, rows.n_rigid_dofs))
         for b, (body, motion) in enumerate(zip(bodies, motions, strict=True)):
             inverse[6 * b : 6 * b + 6, 6 * b : 6 * b + 6] = body.inverse_mass(motion[3])
         W += h * G_r @ inverse @ G_r.T
-    return W
+    return W, Y
 
 
 def solve_constraints(
@@ -421,9 +447,8 @@ def solve_constraints(
     tol: float,
     warm_start: dict | None = None,
     applied: dict | None = None,
-    W: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, PGSResult | None, np.ndarray | None]:
-    """Solve the rows by PGS; return (FEM impulses (N, 3), rigid impulses, result, W).
+) -> ConstraintSolution:
+    """Solve the rows by PGS.
 
     Args:
         warm_start: impulses by block tag to start from; replaced in place by the solution.
@@ -432,12 +457,12 @@ def solve_constraints(
         applied: impulses by block tag already contained in the state the rows were
             linearized at (a second pass). The solve is then for the totals,
             δ = q + W (λ − λ_applied), and the impulses returned are the increments.
-        W: the compliance, if the caller has it (:func:`compliance` otherwise).
     """
+    n_nodes = rows.n_fem_dofs // 3
     if not rows.n_rows:
-        return np.zeros((rows.n_fem_dofs // 3, 3)), np.zeros(rows.n_rigid_dofs), None, None
-    if W is None:
-        W = compliance(system, rows, bodies, motions)
+        zero = np.zeros((n_nodes, 3))
+        return ConstraintSolution(zero, np.zeros(rows.n_rigid_dofs), None, None, zero.copy())
+    W, Y = compliance(system, rows, bodies, motions)
 
     def by_tag(impulses: dict | None) -> np.ndarray:
         out = np.zeros(rows.n_rows)
@@ -456,4 +481,12 @@ def solve_constraints(
             warm_start[tag] = result.impulses[start : start + size].copy()
     increment = result.impulses - previous
     fem = (rows.fem_jacobian().T @ increment).reshape(-1, 3)
-    return fem, rows.rigid_jacobian().T @ increment, result, W
+    velocity_change = np.zeros(rows.n_fem_dofs)
+    velocity_change[system.free_dofs] = Y @ increment
+    return ConstraintSolution(
+        fem,
+        rows.rigid_jacobian().T @ increment,
+        result,
+        W,
+        velocity_change.reshape(-1, 3),
+    )

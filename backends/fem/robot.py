@@ -68,6 +68,12 @@ class FEMRobot:
         pgs_tol: Gauss–Seidel tolerance on row values, m.
         passes: constraint linearizations per step; the second re-linearizes at the
             state the first pass's impulses reach and solves for the correction.
+        max_rotation_drift: rad; the step matrix is refactored once an element has
+            turned this far since the last factorization (:class:`FEMSimulation`).
+            0.005 (0.3°), measured on the benchmark's 6 s push at dt 0.01: one
+            factorization every ~20 steps, RTF 0.54 → 0.96 on a loaded machine; skeleton
+            points within 0.16 mm of refactoring every step, against 0.52 mm between
+            dt = 0.01 and 0.005 s (the time step's own error); 0.02 rad gave 0.96 mm.
     """
 
     fidelity = "fem"
@@ -89,6 +95,7 @@ class FEMRobot:
         contact_margin: float = 1e-3,
         pgs_tol: float = 1e-6,
         passes: int = 2,
+        max_rotation_drift: float = 0.005,
     ) -> None:
         if not self.supports(design):
             raise ValueError(
@@ -104,6 +111,7 @@ class FEMRobot:
             contact_margin=contact_margin,
             pgs_tol=pgs_tol,
             passes=passes,
+            max_rotation_drift=max_rotation_drift,
         )
         body = design.body
         self.mesh = TetMesh.tapered_cylinder(
@@ -120,6 +128,7 @@ class FEMRobot:
             dt=dt,
             rayleigh=rayleigh,
             solver=solver,
+            max_rotation_drift=max_rotation_drift,
         )
         self._base_rest = self.mesh.nodes[self.fem.fixed_nodes].copy()
         self.cables = [EmbeddedCable(self.mesh, cable.path) for cable in design.cables]
@@ -224,13 +233,13 @@ class FEMRobot:
             rows = self._gather(x, v, motions)
             # Each pass takes the exact compliance of its rows: reusing the first pass's
             # (a quasi-Newton step) left slack cables with tension in a test.
-            d_fem, d_rigid, result, _ = solve_constraints(
+            solution = solve_constraints(
                 system, rows, bodies, motions, self.pgs_tol, self._warm_start, applied
             )
+            result, d_rigid, dv = solution.result, solution.rigid_impulses, solution.velocity_change
             if result is None:
                 break
             self.last_solve, self._last_rows = result, rows
-            dv = system.velocity_response(d_fem.ravel()).reshape(-1, 3)
             velocity_change += dv
             rigid_impulse += d_rigid
             applied = dict(self._warm_start)
@@ -284,6 +293,7 @@ class FEMRobot:
             "args": (self.design, self.scene, self.dt),
             "options": self._options,
             "fem": (self.fem.positions.copy(), self.fem.velocities.copy()),
+            "factorization": self.fem.factorization_state(),
             "bodies": {
                 name: {key: getattr(body, key).copy() for key in self._BODY_STATE}
                 for name, body in self.bodies.items()
@@ -301,6 +311,7 @@ class FEMRobot:
         self.__init__(*state["args"], **state["options"])
         positions, velocities = state["fem"]
         self.fem.set_state(positions, velocities)
+        self.fem.restore_factorization(state["factorization"])
         for name, values in state["bodies"].items():
             for key, value in values.items():
                 setattr(self.bodies[name], key, value)

@@ -10,6 +10,14 @@ tangent stiffness at x, M the lumped mass, C Rayleigh damping. Fixed nodes are e
 the system is solved on the free DOFs only, their coupling to prescribed fixed-node motion
 moved to the right-hand side, with a sparsity pattern built once.
 
+A and K depend on the state only through the element rotations R (the corotational
+K = R K₀ Rᵀ), so :meth:`FEMSimulation.prepare_step` can keep the last factorization while
+no element has turned by more than ``max_rotation_drift`` since it was made: the step is
+then the same linearly implicit Euler with a slightly stale Jacobian (a W-method; the
+forces f(x) stay exact, so equilibria and the work of the forces are unchanged), and the
+assembly and factorization — half a Trunk step — are skipped. ``max_rotation_drift = 0``
+(the default) refactors every step as SOFA does.
+
 A step is two halves so that constraints (contact, cables) can be added between them:
 :meth:`FEMSimulation.prepare_step` assembles and factors A and returns a
 :class:`StepSystem` (the unconstrained end-of-step velocities, A⁻¹ products and the
@@ -22,7 +30,7 @@ Units: m, s, kg, N, Pa. Arrays are node-major: (N, 3), flattened as DOF 3·node 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -55,6 +63,9 @@ class StepSystem:
         free_velocities: (N, 3) end-of-step velocities without constraint impulses, m/s.
         free_positions: (N, 3) end-of-step positions without constraint impulses, m.
         dt: the step h, s.
+        columns: A⁻¹ eⱼ by free-DOF index j, kept while the factorization is; filled by
+            :meth:`compliance` for rows that act on one node (contacts), so a contact that
+            persists costs no solve until the next refactorization.
     """
 
     matrix: sp.csr_array
@@ -63,6 +74,7 @@ class StepSystem:
     free_velocities: np.ndarray
     free_positions: np.ndarray
     dt: float
+    columns: dict[int, np.ndarray] = field(default_factory=dict)
 
     def velocity_response(self, impulses: np.ndarray) -> np.ndarray:
         """End-of-step velocity change A⁻¹ p from generalized impulses p.
@@ -78,6 +90,38 @@ class StepSystem:
         response[self.free_dofs] = self.solver.solve(impulses[self.free_dofs])
         return response
 
+    def response(self, jacobian: np.ndarray | sp.sparray) -> np.ndarray:
+        """Y = A⁻¹ Hᵀ on the free DOFs: the velocity change per unit impulse of each row.
+
+        Rows on at most 3 DOFs (a node's contact rows) are combined from the cached
+        columns A⁻¹ eⱼ (:attr:`columns`); the others (cables) are solved directly.
+
+        Args:
+            jacobian: (m, 3N) H, dense or sparse.
+
+        Returns:
+            (n_free, m) m/(N·s), rows in :attr:`free_dofs` order.
+        """
+        H = sp.csr_array(jacobian)[:, self.free_dofs]
+        H.sum_duplicates()
+        counts = np.diff(H.indptr)
+        short, long = (counts > 0) & (counts <= 3), counts > 3
+        solved = np.zeros((H.shape[1], H.shape[0]))
+        if short.any():
+            local = H[np.flatnonzero(short)]
+            dofs = np.unique(local.indices)
+            missing = [int(j) for j in dofs if int(j) not in self.columns]
+            if missing:
+                unit = np.zeros((H.shape[1], len(missing)))
+                unit[missing, np.arange(len(missing))] = 1.0
+                for j, column in zip(missing, self.solver.solve(unit).T, strict=True):
+                    self.columns[j] = column
+            basis = np.stack([self.columns[int(j)] for j in dofs], axis=1)
+            solved[:, short] = basis @ local[:, dofs].T.toarray()
+        if long.any():
+            solved[:, long] = self.solver.solve(H[np.flatnonzero(long)].T.toarray())
+        return solved
+
     def compliance(self, jacobian: np.ndarray | sp.sparray) -> np.ndarray:
         """W = H A⁻¹ Hᵀ, s/kg, for constraint rows H.
 
@@ -91,8 +135,7 @@ class StepSystem:
             (m, m) symmetric positive semi-definite matrix.
         """
         H = sp.csr_array(jacobian)[:, self.free_dofs]
-        solved = self.solver.solve(np.asarray(H.T.todense()))
-        return np.asarray(H @ solved)
+        return np.asarray(H @ self.response(jacobian))
 
 
 class FEMSimulation:
@@ -111,6 +154,9 @@ class FEMSimulation:
         max_strain: a corotated strain (Frobenius norm) above this means the simulation
             exploded: :class:`SimulationDiverged` is raised.
         labels: (T,) index of each tet's material in a sequence ``material``.
+        max_rotation_drift: rad; :meth:`prepare_step` reuses the last factorization of A
+            while every element's rotation is within this angle of the one A was built
+            with (0: rebuild and refactor every step).
     """
 
     def __init__(
@@ -124,9 +170,13 @@ class FEMSimulation:
         solver: str | None = None,
         max_strain: float = 10.0,
         labels: np.ndarray | None = None,
+        max_rotation_drift: float = 0.0,
     ) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt}")
+        if not 0.0 <= max_rotation_drift < np.pi:
+            raise ValueError(f"max_rotation_drift must be in [0, π) rad, got {max_rotation_drift}")
+        self.max_rotation_drift = float(max_rotation_drift)
         self.mesh = mesh
         self.material = material
         self.dt = float(dt)
@@ -154,6 +204,8 @@ class FEMSimulation:
         self._solver_name = solver
         self._solver = make_solver(solver)
         self._static_solver: LinearSolver | None = None
+        # Factorizations of A made by prepare_step (the drift criterion's cost, observable).
+        self.factorizations = 0
         self.reset()
 
     def reset(self) -> None:
@@ -164,6 +216,12 @@ class FEMSimulation:
         self._fixed_targets = self.mesh.nodes[self.fixed_nodes].copy()
         self._external = np.zeros_like(self._x)
         self._pending: tuple[np.ndarray, np.ndarray] | None = None
+        self._invalidate_factorization()
+
+    def _invalidate_factorization(self) -> None:
+        """The next :meth:`prepare_step` rebuilds and refactors A."""
+        self._factored_rotations: np.ndarray | None = None
+        self._columns: dict[int, np.ndarray] = {}
 
     @property
     def positions(self) -> np.ndarray:
@@ -284,16 +342,33 @@ class FEMSimulation:
         Raises:
             SimulationDiverged: on an exploded strain.
         """
-        h = self.dt
-        alpha, beta = self.rayleigh
+        state = self._evaluate_checked()
+        # A caller may change A's values (a shift): prepare_step must not reuse it.
+        self._invalidate_factorization()
+        return self._assemble_matrix(state.rotations), self._linearize(state)
+
+    def _evaluate_checked(self) -> ElasticState:
         state = self.elasticity.evaluate(self._x)
         self._check_strain(state, f"t = {self._time:.4g} s")
-        K_ff, K_fc = self._assembler.assemble(state.rotations)
+        return state
+
+    def _assemble_matrix(self, rotations: np.ndarray) -> sp.csr_array:
+        """Fill A = (1 + hα) M + (hβ + h²) K(R) in place (K_ff, K_fc kept for the rhs)."""
+        h = self.dt
+        alpha, beta = self.rayleigh
+        K_ff, _ = self._assembler.assemble(rotations)
         A = self._matrix
         np.multiply(K_ff.data, h * beta + h * h, out=A.data)
         A.data[self._assembler.diagonal_slots] += (1.0 + h * alpha) * self._dof_masses[
             self.free_dofs
         ]
+        return A
+
+    def _linearize(self, state: ElasticState) -> np.ndarray:
+        """b = h (f − α M v − (β + h) K v) with the assembler's last K; leaves the step pending."""
+        h = self.dt
+        alpha, beta = self.rayleigh
+        K_ff, K_fc = self._assembler.K_ff, self._assembler.K_fc
         v = self._v.ravel()
         new_fixed_v = (self._fixed_targets - self._x[self.fixed_nodes]) / h
         forces = (state.forces + self._applied_forces()).ravel()[self.free_dofs]
@@ -308,7 +383,34 @@ class FEMSimulation:
         x_new = self._x + h * v_new
         x_new[self.fixed_nodes] = self._fixed_targets
         self._pending = (x_new, v_new)
-        return A, rhs
+        return rhs
+
+    def factorization_state(self) -> dict | None:
+        """What a copy needs to continue bit for bit with a reused factorization: the
+        rotations A was built with and the cached columns A⁻¹ eⱼ (None before a step)."""
+        if self._factored_rotations is None:
+            return None
+        return {
+            "rotations": self._factored_rotations.copy(),
+            "columns": {j: column.copy() for j, column in self._columns.items()},
+            "factorizations": self.factorizations,
+        }
+
+    def restore_factorization(self, state: dict | None) -> None:
+        """Rebuild A and its factorization from :meth:`factorization_state`'s output."""
+        if state is None:
+            self._invalidate_factorization()
+            return
+        self._solver.factorize(self._assemble_matrix(state["rotations"]))
+        self._factored_rotations = state["rotations"].copy()
+        self._columns = {j: column.copy() for j, column in state["columns"].items()}
+        self.factorizations = state["factorizations"]
+
+    def _rotation_drift(self, rotations: np.ndarray) -> float:
+        """Largest angle between an element's rotation and the factorized one's, rad."""
+        # tr(R₀ᵀ R) = 1 + 2 cos θ.
+        traces = np.einsum("tij,tij->t", self._factored_rotations, rotations)
+        return float(np.arccos(np.clip(0.5 * (traces.min() - 1.0), -1.0, 1.0)))
 
     @property
     def diagonal_slots(self) -> np.ndarray:
@@ -323,14 +425,26 @@ class FEMSimulation:
     def prepare_step(self) -> StepSystem:
         """Linearize at the current state, assemble and factor A, solve the free motion.
 
+        A and its factorization are kept from an earlier step while no element has
+        rotated by more than ``max_rotation_drift`` since (see the module docstring).
+
         Returns:
             The step's system; pass constraint impulses to :meth:`finish_step`.
 
         Raises:
             SimulationDiverged: on an exploded strain or a non-finite solve.
         """
-        A, rhs = self.linearize_step()
-        self._solver.factorize(A)
+        state = self._evaluate_checked()
+        stale = (
+            self._factored_rotations is None
+            or self._rotation_drift(state.rotations) > self.max_rotation_drift
+        )
+        if stale:
+            self._solver.factorize(self._assemble_matrix(state.rotations))
+            self.factorizations += 1
+            self._factored_rotations = state.rotations
+            self._columns = {}
+        rhs = self._linearize(state)
         dv = self._solver.solve(rhs)
         if not np.isfinite(dv).all():
             raise SimulationDiverged(
@@ -341,12 +455,13 @@ class FEMSimulation:
         v_new.ravel()[self.free_dofs] += dv
         x_new.ravel()[self.free_dofs] += self.dt * dv
         return StepSystem(
-            matrix=A,
+            matrix=self._matrix,
             solver=self._solver,
             free_dofs=self.free_dofs,
             free_velocities=v_new,
             free_positions=x_new,
             dt=self.dt,
+            columns=self._columns,
         )
 
     def finish_step(
@@ -435,6 +550,8 @@ class FEMSimulation:
             raise ValueError("solve_static needs fixed nodes: a free body has no equilibrium")
         if self._static_solver is None:
             self._static_solver = make_solver(self._solver_name)
+        # The Newton iterations reassemble K, which a reused step matrix's rhs reads.
+        self._invalidate_factorization()
         applied = self._applied_forces().ravel()[self.free_dofs]
         solver = self._static_solver
         # First step: linearized at the current state, with the prescribed jump of the

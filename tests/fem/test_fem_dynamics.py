@@ -18,14 +18,17 @@ def clamped(mesh, **kwargs) -> FEMSimulation:
     return FEMSimulation(mesh, MATERIAL, fixed=mesh.nodes[:, 0] < 1e-9, **kwargs)
 
 
+@pytest.mark.parametrize("drift", [0.0, 0.005, 0.05])
 @pytest.mark.parametrize("rayleigh", [(0.1, 0.1), (0.0, 0.0)])
-def test_energy_never_increases_in_free_vibration(mesh, rayleigh):
+def test_energy_never_increases_in_free_vibration(mesh, rayleigh, drift):
     """Released from rest under gravity, kinetic + elastic + gravity energy only decreases.
 
     Backward Euler dissipates even without Rayleigh damping (its numerical damping), so
-    both runs must be monotone. Tolerance: 1e-9 of the energy's swing, for round-off.
+    both runs must be monotone — also with the step matrix kept while the elements turn
+    by up to ``drift`` rad (at 0.2 rad the undamped run gains 89 % of its swing). Tolerance:
+    1e-9 of the energy's swing, for round-off.
     """
-    sim = clamped(mesh, gravity=(0.0, 0.0, -9.81), rayleigh=rayleigh)
+    sim = clamped(mesh, gravity=(0.0, 0.0, -9.81), rayleigh=rayleigh, max_rotation_drift=drift)
     energies = [sim.total_energy()]
     for _ in range(150):
         sim.step()
@@ -123,3 +126,16 @@ def test_constraint_impulse_and_compliance(mesh):
     assert sim.velocities[tip, 2] == pytest.approx(0.0, abs=1e-12 * abs(free_v))
     response = system.velocity_response(H[0] * impulse)
     assert response[3 * tip + 2] == pytest.approx(-free_v)
+
+
+def test_reused_factorization_is_refreshed_by_rotation_and_reset(mesh):
+    """A kept factorization is rebuilt once the elements turn past the drift, and on reset."""
+    sim = clamped(mesh, gravity=(0.0, 0.0, -9.81), max_rotation_drift=0.02)
+    sim.step(150)
+    used = sim.factorizations
+    assert 1 < used < 150 / 3
+    sim.reset()
+    sim.step()
+    assert sim.factorizations == used + 1
+    with pytest.raises(ValueError, match="max_rotation_drift"):
+        clamped(mesh, max_rotation_drift=-0.1)
