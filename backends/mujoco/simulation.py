@@ -17,9 +17,9 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
   MuJoCo solves before the implicit damping, see the joint's true implicit inertia.
 - The base slides along the design's axis, driven by a position servo plus a velocity
   feed-forward servo following the rate-limited ramp.
-- Self-collision of the chain is off (contype/conaffinity); capsules collide with the
-  objects, which are free bodies; the floor meets a sphere at every frame (the capsules'
-  end caps, each once).
+- Contacts are explicit geom pairs, so the chain never meets itself: capsules meet the
+  objects (free bodies, after the robot in the tree); the floor meets the objects and a
+  sphere at every frame (the capsules' end caps, each once).
 """
 
 from __future__ import annotations
@@ -33,9 +33,6 @@ from softproxy_bench.skeleton import Skeleton, SkinnedProxy
 
 __all__ = ["MujocoProxy", "build_spec"]
 
-# Collision bits. The floor meets the objects and the robot's frame spheres; objects meet
-# everything but the spheres; the robot's capsules meet objects only: never each other.
-_FLOOR, _OBJECT, _CAPSULE, _SPHERE = 1, 2, 4, 8
 BASE_KP = 2000.0  # N/m, base position servo
 BASE_KV = 100.0  # N·s/m, base velocity servo (implicit, any value is stable)
 BASE_MASS = 0.01  # kg, the base plate
@@ -105,6 +102,72 @@ def _joints(beam, rotation, ds, shares, clamped=False, series=None):
     return out
 
 
+def _add_floor(world: mujoco.MjsBody, design: RobotDesign, scene: Scene) -> mujoco.MjsGeom | None:
+    """The scene's floor plane, if it has one."""
+    if scene.floor is None:
+        return None
+    return world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0.0, 0.0, 1.0],
+        pos=scene.floor.point,
+        quat=_quat_z_to(scene.floor.normal),
+        # A pair takes the larger coefficient of its geoms (_add_contact_pairs): the floor
+        # takes the smallest object coefficient so each object meets it with its own.
+        friction=[
+            min((o.friction for o in scene.objects), default=design.friction),
+            0.005,
+            0.0001,
+        ],
+        # A zero friction cone is degenerate for the solver (NaN accelerations with
+        # μ = 0): frictionless contacts are normal-only instead.
+        condim=3 if design.friction > 0 else 1,
+    )
+
+
+def _add_objects(world: mujoco.MjsBody, scene: Scene) -> list[mujoco.MjsGeom]:
+    """The scene's objects as free boxes, one geom each.
+
+    Added after the robot, so that their degrees of freedom come last: the Newton solver's
+    rank-one updates of its Hessian factor skip leading zeros, so an object–floor contact
+    row (zero outside the object's DoFs) then touches only the factor's last rows.
+    """
+    geoms = []
+    for obj in scene.objects:
+        body = world.add_body(name=obj.name, pos=obj.position)
+        body.add_freejoint(name=obj.name)
+        geoms.append(
+            body.add_geom(
+                name=obj.name,
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=np.asarray(obj.size) / 2,
+                mass=obj.mass,
+                friction=[obj.friction, 0.005, 0.0001],
+            )
+        )
+    return geoms
+
+
+def _add_contact_pairs(spec, floor, objects, capsules, spheres) -> None:
+    """Every contact of the model as an explicit pair: floor–sphere, floor–object,
+    object–object and capsule–object; no other geoms ever meet.
+
+    Explicit pairs skip MuJoCo's broad phase (the bodies' bounding-box sweep) and give the
+    same contacts: each pair mixes its geoms' friction and condim as a dynamic contact
+    would, by the larger of the two.
+    """
+    pairs = [(floor, geom) for geom in spheres + objects] if floor is not None else []
+    pairs += [(a, b) for i, a in enumerate(objects) for b in objects[i + 1 :]]
+    pairs += [(capsule, obj) for capsule in capsules for obj in objects]
+    for a, b in pairs:
+        pair = spec.add_pair(geomname1=a.name, geomname2=b.name)
+        slide, spin, roll = np.maximum(a.friction, b.friction)
+        pair.friction = [slide, slide, spin, roll, roll]
+        pair.condim = max(a.condim, b.condim)
+    for geom in spec.geoms:
+        geom.contype = geom.conaffinity = 0
+
+
 def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     """The MuJoCo model of the design's proxy in the scene."""
     spec = mujoco.MjSpec()
@@ -113,39 +176,9 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     spec.option.gravity = scene.gravity
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     world = spec.worldbody
-    if scene.floor is not None:
-        world.add_geom(
-            name="floor",
-            type=mujoco.mjtGeom.mjGEOM_PLANE,
-            size=[0.0, 0.0, 1.0],
-            pos=scene.floor.point,
-            quat=_quat_z_to(scene.floor.normal),
-            # MuJoCo takes the larger coefficient of a pair: the floor takes the smallest
-            # object coefficient so each object meets the floor with its own.
-            friction=[
-                min((o.friction for o in scene.objects), default=design.friction),
-                0.005,
-                0.0001,
-            ],
-            contype=_FLOOR,
-            conaffinity=_OBJECT | _SPHERE,
-            # A zero friction cone is degenerate for the solver (NaN accelerations with
-            # μ = 0): frictionless contacts are normal-only instead.
-            condim=3 if design.friction > 0 else 1,
-        )
-    for obj in scene.objects:
-        body = world.add_body(name=obj.name, pos=obj.position)
-        body.add_freejoint(name=obj.name)
-        body.add_geom(
-            name=obj.name,
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=np.asarray(obj.size) / 2,
-            mass=obj.mass,
-            friction=[obj.friction, 0.005, 0.0001],
-            contype=_OBJECT,
-            conaffinity=_FLOOR | _OBJECT | _CAPSULE,
-        )
-
+    floor = _add_floor(world, design, scene)
+    capsules: list[mujoco.MjsGeom] = []
+    spheres: list[mujoco.MjsGeom] = []
     skeleton = Skeleton.from_design(design)
     root = world
     if design.base is not None:
@@ -166,6 +199,7 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     for beam in design.beams:
         for d in range(len(beam.dofs)):
             dof_index[beam.name, d] = len(dof_index)
+    body = root  # the body the next segment of a beam hangs from (its previous one)
     for b, beam in enumerate(design.beams):
         frames = skeleton.beam_frames[b]
         rotation = skeleton.rotations[frames[0]]
@@ -238,32 +272,34 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
                 friction=[design.friction, 0.005, 0.0001],
                 condim=3 if design.friction > 0 else 1,  # as the floor's
             )
-            body.add_geom(
+            capsule = body.add_geom(
                 name=f"{beam.name}_{i}",
                 type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                 fromto=[0.0, 0.0, 0.0, end, 0.0, 0.0],
                 size=[radius, 0.0, 0.0],
                 mass=segment_mass,
-                contype=_CAPSULE,
-                conaffinity=_OBJECT,
                 **friction,
             )
+            capsules.append(capsule)
             # Against the plane a capsule touches with its end caps only: one massless
             # sphere per frame gives the same contacts without the duplicate that two
             # capsules meeting at a frame would make (half the contacts of the Multigait).
-            for centre in ([0.0, 0.0, 0.0], [end, 0.0, 0.0]) if free_tip else ([0.0, 0.0, 0.0],):
-                body.add_geom(
+            centres = ([0.0, 0.0, 0.0], [end, 0.0, 0.0]) if free_tip else ([0.0, 0.0, 0.0],)
+            for c, centre in enumerate(centres):
+                sphere = body.add_geom(
+                    name=f"{beam.name}_{i}_foot{c}",
                     type=mujoco.mjtGeom.mjGEOM_SPHERE,
                     pos=centre,
                     size=[radius, 0.0, 0.0],
                     density=0.0,
-                    contype=_SPHERE,
-                    conaffinity=_FLOOR,
                     **friction,
                 )
+                spheres.append(sphere)
         body.add_site(name=f"{beam.name}_tip", pos=[ds, 0.0, 0.0])
         tip_body[beam.name] = body
 
+    objects = _add_objects(world, scene)
+    _add_contact_pairs(spec, floor, objects, capsules, spheres)
     for (beam, dof), wraps, n in zip(
         design.bending_dofs, tendons, range(len(tendons)), strict=True
     ):
