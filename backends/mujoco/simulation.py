@@ -37,6 +37,12 @@ BASE_KP = 2000.0  # N/m, base position servo
 BASE_KV = 100.0  # N·s/m, base velocity servo (implicit, any value is stable)
 BASE_MASS = 0.01  # kg, the base plate
 MAX_POSITION = 10.0  # m: a state point farther than this from the origin has diverged
+# Newton's termination tolerance (scaled improvement and gradient). Its iterations are spent
+# finding the contacts' active set, which ends with an exact step, so a tighter tolerance
+# costs nothing measurable; at MuJoCo's 1e-8 a step could stop before the last active-set
+# change: the pushed cube's path then lay 0.33 mm from the converged one (1e-13) after
+# 15 s, at 1e-10 35 nm.
+SOLVER_TOLERANCE = 1e-10
 
 
 def _quat_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -175,6 +181,11 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     spec.option.timestep = dt
     spec.option.gravity = scene.gravity
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.tolerance = SOLVER_TOLERANCE
+    # One constraint problem instead of one per island: the robot meets everything in its
+    # scene, so islands only add their bookkeeping (3.5 % of a Trunk push step, 8 % of a
+    # Multigait gait step); converged, both give the same motion (2e-13 m).
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND
     world = spec.worldbody
     floor = _add_floor(world, design, scene)
     capsules: list[mujoco.MjsGeom] = []
