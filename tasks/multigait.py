@@ -7,12 +7,19 @@ toward +x; 6.3 mm thick; the footprint is 0.135 × 0.059 m. Each leg bar starts 
 the spine's end face so that the joint is solid. A 1 mm bottom layer is the stiff,
 nearly inextensible sheet (E = 5 MPa, ν = 0.49); the rest is the soft body (E = 70 kPa,
 ν = 0.05). Five cavities (centre, one per leg) sit on the bottom layer under a 2.3 mm
-roof, each a row of connected box chambers with 2 mm walls between them (pneu-nets: 6 in
-the spine, 4 per leg); inflating one pushes its chambers' walls apart, lengthens the top
-over the inextensible bottom and so bends that limb downward. Measured on the FEM,
-weightless, a leg inflated to 1.5e-6 m³: curvature ≈ −9 1/m with 4 chambers, −3 1/m with
-one box — a single chamber balloons instead of bending. The density is set so that the
-solid (cavities excluded) weighs 35 g: twice silicone's, because the reference's mass and
+roof, each a row of connected box chambers with 1 mm walls between them (pneu-nets: 10 in
+the spine, 8 per leg; the leg's chambers 9 mm wide, leaving 3 mm side walls); inflating
+one pushes its chambers' walls apart, lengthens the top over the inextensible bottom and
+so bends that limb downward. The walls are ties that keep the roof and the side walls
+from ballooning: the volume growth (1.5e-6 m³, twice a leg cavity's own volume) has to
+go somewhere, and the shorter each chamber and the thicker its side walls, the more of it
+goes into lengthening the top instead of a dome. Measured on the FEM, weightless, in the
+body's frame, a leg inflated to 1.5e-6 m³ (default mesh): curvature ≈ −16.5 1/m with
+8 chambers of 9 mm, −10.5 (coarser mesh) with 4 of 11 mm and 2 mm walls, which ballooned
+into a dome and did not walk (−0.12 mm per gait cycle); a single box balloons more. Open
+slits between the chambers (fast pneu-nets) bend less still here (−1 to −6 1/m): without
+self-contact between the slit's faces the chambers' walls bulge into the slits instead of
+pushing each other. The density is set so that the solid (cavities excluded) weighs 35 g: twice silicone's, because the reference's mass and
 dimensions are taken as given.
 
 Proxy. The spine is two beams of 29.5 mm from the centre (the first carries the free
@@ -66,8 +73,8 @@ LEG_ANGLE = np.deg2rad(20.0)
 LEG_OVERLAP = 0.003  # m, how far a leg bar reaches into the spine
 CAVITY_HEIGHT = (BOTTOM_THICKNESS, 0.004)  # m: on the bottom layer, under a 2.3 mm roof
 # Rows of connected chambers (pneu-nets), in the limb's frame, m: the spine's and a leg's.
-SPINE_CAVITY = dict(span=(0.006, 0.053), width=0.022, chambers=6, wall=0.002)
-LEG_CAVITY = dict(span=(0.006, 0.037), width=0.011, chambers=4, wall=0.002)
+SPINE_CAVITY = dict(span=(0.006, 0.053), width=0.022, chambers=10, wall=0.001)
+LEG_CAVITY = dict(span=(0.006, 0.037), width=0.009, chambers=8, wall=0.001)
 VOLUME_MAX = {"centre": 2.0e-6, "leg": 1.5e-6}  # m³
 CURVATURE_MAX = {"centre": 21.9, "leg": 41.7}  # 1/m
 RAMP_TIME = 0.3  # s, a full stroke at the rate limit

@@ -79,11 +79,25 @@ def test_cavity_volume_tracks_the_command():
     assert np.all(sim.pressures[3:] > 0)  # the inflated ones push
 
 
-def leg_curvature(sim: PneumaticRobot, design, leg: str) -> float:
-    """Curvature (1/m, negative: the tip curls down) of a leg's bottom centreline: twice
-    the quadratic coefficient of its nodes' height over their rest distance along it."""
-    limb = design.body.limb(leg)
+def body_frame(sim: PneumaticRobot, design) -> np.ndarray:
+    """The nodes' positions with the spine's middle moved back onto its rest pose (a
+    weightless free body drifts and turns as it inflates: the curl is read in its frame)."""
     rest, now = sim.mesh.nodes, sim.fem.positions
+    spine = design.body.limb("spine")
+    s, t = spine.local(rest[:, :2])
+    middle = (np.abs(s - spine.length / 2) < 0.008) & (np.abs(t) < 0.01)
+    a, b = rest[middle], now[middle]
+    u, _, vt = np.linalg.svd((b - b.mean(0)).T @ (a - a.mean(0)))
+    rotation = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # rest -> now
+    return (now - b.mean(0)) @ rotation + a.mean(0)
+
+
+def leg_curvature(sim: PneumaticRobot, design, leg: str) -> float:
+    """Curvature (1/m, negative: the tip curls down) of a leg's bottom centreline in the
+    body's frame: twice the quadratic coefficient of its nodes' height over their rest
+    distance along it."""
+    limb = design.body.limb(leg)
+    rest, now = sim.mesh.nodes, body_frame(sim, design)
     s, t = limb.local(rest[:, :2])
     line = (np.abs(t) < 0.004) & (rest[:, 2] < 1e-9) & (s > 0.004) & (s < limb.length)
     return 2.0 * np.polyfit(s[line], now[line, 2], 2)[0]
@@ -93,8 +107,8 @@ def test_stiff_bottom_layer_turns_inflation_into_a_downward_curl():
     """Weightless and clear of the floor, the front-left cavity inflated alone to
     1.5e-6 m³ (default mesh, dt = 0.01 s, 0.6 s) curls its leg down; with the bottom
     layer as soft as the body the same inflation bends it up instead (the roof then
-    stretches less than the floor it balloons). Measured: −8.4 and +23 1/m; the volume
-    growth within 0.1 % of the range."""
+    stretches less than the floor it balloons). Measured in the body's frame: −16.5 and
+    +33 1/m; the volume growth within 0.1 % of the range."""
     from dataclasses import replace
 
     from softproxy_bench.design import Floor, Scene
@@ -111,5 +125,30 @@ def test_stiff_bottom_layer_turns_inflation_into_a_downward_curl():
         sim.step(60)
         assert abs(sim.volume_growth()[1] - command[1]) < 0.05 * command[1]
         curvature[name] = leg_curvature(sim, variant, "front_left")
-    assert curvature["stiff"] < -5.0, curvature
+    assert curvature["stiff"] < -12.0, curvature
     assert curvature["soft"] > 0.0, curvature
+
+
+WALK_RESOLUTION = 0.75  # 2 680 nodes: at 0.5 one element spans a chamber's height
+
+
+def forward_after_a_cycle(sequence, friction: float = 0.7) -> float:
+    """The state points' centroid's x after one cycle of ``sequence`` from rest, m
+    (the task's forward distance; dt = 0.03 s)."""
+    task = WalkForward(friction=friction)
+    sim = PneumaticRobot(task.design, task.scene, dt=DT, resolution=WALK_RESOLUTION)
+    start = sim.skeleton_points().mean(axis=0)[0]
+    for action in sequence:
+        sim.actuate(task.command(np.asarray(action), "fem"))
+        sim.step(round(0.6 / DT))
+    return float(sim.skeleton_points().mean(axis=0)[0] - start)
+
+
+def test_gait_walks_forward_and_its_reverse_does_not():
+    """One cycle of ROBOTS.md's gait moves the body forward (+x); the same switches in
+    reverse order move it backward. Measured at this setting: +0.21 and −0.23 mm (at
+    the default mesh and dt = 0.01 s: see benchmarks/multigait_walk.py)."""
+    forward = forward_after_a_cycle(GAIT)
+    backward = forward_after_a_cycle(GAIT[::-1])
+    assert forward > 0.1e-3, forward
+    assert backward < 0.0, backward
