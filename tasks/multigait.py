@@ -19,8 +19,8 @@ body's frame, a leg inflated to 1.5e-6 m³ (default mesh): curvature ≈ −16.5
 into a dome and did not walk (−0.12 mm per gait cycle); a single box balloons more. Open
 slits between the chambers (fast pneu-nets) bend less still here (−1 to −6 1/m): without
 self-contact between the slit's faces the chambers' walls bulge into the slits instead of
-pushing each other. The density is set so that the solid (cavities excluded) weighs 35 g: twice silicone's, because the reference's mass and
-dimensions are taken as given.
+pushing each other. The density is set so that the solid (cavities excluded) weighs
+35 g: twice silicone's, because the reference's mass and dimensions are taken as given.
 
 Proxy. The spine is two beams of 29.5 mm from the centre (the first carries the free
 joint of the floating robot, the other starts at its start frame); a passive connector
