@@ -166,19 +166,22 @@ class SkinnedProxy(abc.ABC):
     """What every proxy backend shares: the rate-limited configuration command, and state
     points and skinned surface from the skeleton frames.
 
-    A backend calls :meth:`_init_skeleton` once, implements :meth:`_read_frames`, calls
-    :meth:`_frames_changed` whenever its state changes (frames are read once per state,
-    however many accessors ask) and takes each step's commands from :meth:`_ramp`.
+    A backend calls :meth:`_init_skeleton` once, implements :meth:`_read_frames` (and
+    :meth:`_read_positions` where positions alone are cheaper to read), calls
+    :meth:`_frames_changed` whenever its state changes (frames and state points are
+    computed once per state, however many accessors ask) and takes each step's commands
+    from :meth:`_ramp`.
     """
 
     def _init_skeleton(self, design: RobotDesign) -> None:
         self._low, self._high, self._rate = design.configuration_limits()
+        self._reach: dict[tuple[int, float], np.ndarray] = {}  # (n, dt) -> r·i·dt, i = 1…n
         self._skeleton = Skeleton.from_design(design)
-        self._state_j, self._state_k, self._state_w = self._skeleton.points_along(
-            design.n_state_points
-        )
+        self._state_j, self._state_k, w = self._skeleton.points_along(design.n_state_points)
+        self._state_w, self._state_1mw = w[:, None], (1 - w)[:, None]
         self._skinning = Skinning.build(self._skeleton, design.surface.vertices)
         self._frames_cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._points_cache: np.ndarray | None = None
 
     def _reset_command(self) -> None:
         """Command and target back to zero curvature, base at 0 (clipped to its range)."""
@@ -194,15 +197,22 @@ class SkinnedProxy(abc.ABC):
 
     def _ramp(self, n: int, dt: float) -> np.ndarray:
         """(n, C) commands of the next n steps: c_i = c_0 + clip(target − c_0, ±r·i·dt)."""
-        reach = self._rate * dt * np.arange(1, n + 1)[:, None]
+        reach = self._reach.get((n, dt))
+        if reach is None:  # an env steps by the same n every time
+            reach = self._reach[n, dt] = self._rate * dt * np.arange(1, n + 1)[:, None]
         return self._commanded + np.clip(self._target - self._commanded, -reach, reach)
 
     @abc.abstractmethod
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """The engine's current frame positions (F, 3) m and rotations (F, 3, 3)."""
 
+    def _read_positions(self) -> np.ndarray:
+        """The engine's current frame positions (F, 3) m: all the state points need."""
+        return self.frames()[0]
+
     def _frames_changed(self) -> None:
         self._frames_cache = None
+        self._points_cache = None
 
     def frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Current skeleton frames: positions (F, 3) m and rotations (F, 3, 3), read-only."""
@@ -213,10 +223,17 @@ class SkinnedProxy(abc.ABC):
         return self._frames_cache
 
     def skeleton_points(self) -> np.ndarray:
-        """(N, 3) state points along the skeleton, m."""
-        positions, _ = self.frames()
-        w = self._state_w[:, None]
-        return (1 - w) * positions[self._state_j] + w * positions[self._state_k]
+        """(N, 3) state points along the skeleton, m, read-only (a task asks for them
+        several times a step)."""
+        if self._points_cache is None:
+            positions = self._read_positions()
+            points = (
+                self._state_1mw * positions[self._state_j]
+                + self._state_w * positions[self._state_k]
+            )
+            points.setflags(write=False)
+            self._points_cache = points
+        return self._points_cache
 
     def surface_vertices(self) -> np.ndarray:
         """(M, 3) the shared surface mesh skinned onto the frames, m."""

@@ -43,6 +43,7 @@ MAX_POSITION = 10.0  # m: a state point farther than this from the origin has di
 # change: the pushed cube's path then lay 0.33 mm from the converged one (1e-13) after
 # 15 s, at 1e-10 35 nm.
 SOLVER_TOLERANCE = 1e-10
+_BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 def _quat_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -350,24 +351,23 @@ class MujocoProxy(SkinnedProxy):
         self.model = build_spec(design, scene, dt).compile()
         self.data = mujoco.MjData(self.model)
         self._init_skeleton(design)
-        self._frame_bodies, self._frame_sites = self._frames()
+        self._frame_rows = self._frames()
         self._n_bend = len(design.bending_dofs)
         self._objects = {obj.name: self.model.joint(obj.name).qposadr[0] for obj in scene.objects}
         self.reset()
 
-    def _frames(self) -> tuple[np.ndarray, np.ndarray]:
-        """For each skeleton frame, the body whose origin it is (or -1) and the tip site."""
-        bodies = np.full(len(self._skeleton.positions), -1)
-        sites = np.full(len(self._skeleton.positions), -1)
-        for b, beam in enumerate(self.design.beams):
-            frames = self._skeleton.beam_frames[b]
+    def _frames(self) -> np.ndarray:
+        """For each skeleton frame, its row in the bodies' poses followed by the sites':
+        a beam's tip site, or else the body whose origin the frame is."""
+        rows = np.full(len(self._skeleton.positions), -1)
+        beams = list(zip(self.design.beams, self._skeleton.beam_frames, strict=True))
+        for beam, frames in beams:
             for i in range(beam.n_segments):
-                if bodies[frames[i]] < 0:
-                    bodies[frames[i]] = self.model.body(f"{beam.name}_{i}").id
-            sites[frames[-1]] = self.model.site(f"{beam.name}_tip").id
-        tips = sites >= 0
-        bodies[tips] = -1
-        return bodies, sites
+                if rows[frames[i]] < 0:
+                    rows[frames[i]] = self.model.body(f"{beam.name}_{i}").id
+        for beam, frames in beams:
+            rows[frames[-1]] = self.model.nbody + self.model.site(f"{beam.name}_tip").id
+        return rows
 
     # Simulation protocol -------------------------------------------------------------------
     @property
@@ -388,6 +388,22 @@ class MujocoProxy(SkinnedProxy):
         mujoco.mj_forward(self.model, self.data)
 
     def step(self, n: int = 1) -> None:
+        model, data = self.model, self.data
+        controls = self._controls(n)
+        # Once the ramps reach their targets the controls stay constant: the steps from the
+        # last distinct row on go to MuJoCo in one call.
+        for row in controls[:-1]:
+            data.ctrl[:] = row
+            mujoco.mj_step(model, data)
+        data.ctrl[:] = controls[-1]
+        mujoco.mj_step(model, data, n - len(controls) + 1)
+        self._frames_changed()
+        self._check()
+
+    def _controls(self, n: int) -> np.ndarray:
+        """Advance the command by n steps; return the controls of those steps up to the
+        first one that all later steps repeat: the bending motors' curvatures (1/m), then
+        the base servos' position (m) and velocity feed-forward (the ramp's, m/s)."""
         dt = self.dt
         commanded = self._ramp(n, dt)
         ctrl = np.empty((n, self.model.nu))
@@ -395,47 +411,39 @@ class MujocoProxy(SkinnedProxy):
         if self.design.base is not None:
             base = commanded[:, -1]
             ctrl[:, self._n_bend] = base
-            ctrl[:, self._n_bend + 1] = np.diff(base, prepend=self._commanded[-1]) / dt
-        model, data, step = self.model, self.data, mujoco.mj_step
-        # Once the ramps reach their targets the controls stay constant: the rest of the
-        # steps go to MuJoCo in one call.
-        changes = np.flatnonzero(np.any(ctrl[1:] != ctrl[:-1], axis=1))
-        ramped = int(changes[-1]) + 2 if changes.size else 1
-        for row in ctrl[:ramped]:
-            data.ctrl[:] = row
-            step(model, data)
-        if n > ramped:
-            step(model, data, n - ramped)
+            velocity = ctrl[:, self._n_bend + 1]
+            velocity[0] = base[0] - self._commanded[-1]
+            np.subtract(base[1:], base[:-1], out=velocity[1:])
+            velocity /= dt
+        changes = (ctrl[1:] != ctrl[:-1]).any(axis=1).nonzero()[0]
         self._commanded = commanded[-1].copy()
-        self._frames_changed()
-        self._check()
+        return ctrl[: changes[-1] + 2 if changes.size else 1]
 
     def _check(self) -> None:
-        qpos = self.data.qpos
+        data = self.data
         # MuJoCo resets the state itself on a bad acceleration and only counts a warning.
-        if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+        if data.warning.number[_BAD_QACC] > 0:
             raise SimulationDiverged(
                 f"MuJoCo reported a non-finite or huge acceleration at t = {self.time:.3f} s"
             )
-        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(self.data.qvel))):
+        # Array methods rather than np.all/np.max: half the cost.
+        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
             raise SimulationDiverged(f"MuJoCo state became non-finite at t = {self.time:.3f} s")
-        if np.max(np.abs(self.data.xpos)) > MAX_POSITION:
+        if np.abs(data.xpos).max() > MAX_POSITION:
             raise SimulationDiverged(
                 f"a body left the {MAX_POSITION} m box at t = {self.time:.3f} s"
             )
 
+    def _read_positions(self) -> np.ndarray:
+        return np.concatenate((self.data.xpos, self.data.site_xpos))[self._frame_rows]
+
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
-        positions = np.empty((len(self._frame_bodies), 3))
-        rotations = np.empty((len(self._frame_bodies), 3, 3))
-        bodies, sites = self._frame_bodies >= 0, self._frame_sites >= 0
-        positions[bodies] = self.data.xpos[self._frame_bodies[bodies]]
-        rotations[bodies] = self.data.xmat[self._frame_bodies[bodies]].reshape(-1, 3, 3)
-        positions[sites] = self.data.site_xpos[self._frame_sites[sites]]
-        rotations[sites] = self.data.site_xmat[self._frame_sites[sites]].reshape(-1, 3, 3)
-        return positions, rotations
+        rotations = np.concatenate((self.data.xmat, self.data.site_xmat))[self._frame_rows]
+        return self._read_positions(), rotations.reshape(-1, 3, 3)
 
     def object_pose(self, name: str) -> np.ndarray:
-        return self.data.qpos[self._object_address(name) + np.arange(7)].copy()
+        adr = self._object_address(name)
+        return self.data.qpos[adr : adr + 7].copy()
 
     def set_object_pose(self, name: str, pose: np.ndarray) -> None:
         adr = self._object_address(name)
