@@ -311,6 +311,7 @@ class CubePush(Task):
         self.goal = np.array([np.mean(goal_x_range), np.mean(goal_z_range)])
         self.initial_distance = 1.0
         self._last_potentials = (0.0, 0.0)  # (distance, contact) at the previous step
+        self._kappa_max: tuple[RobotDesign, np.ndarray] | None = None  # (design, its κ_max)
 
     # Spaces and commands ---------------------------------------------------------------
     def action_space(self, fidelity: Fidelity) -> gym.spaces.Box:
@@ -325,10 +326,20 @@ class CubePush(Task):
         low, high = self.design.base.range
         base = low + (action[-1] + 1.0) / 2.0 * (high - low)
         if fidelity == "proxy":
-            kappa_max = np.array([dof.curvature_max for _, dof in self.design.bending_dofs])
-            return np.append(action[:-1] * kappa_max, base)
+            command = np.empty(len(action))
+            command[:-1] = action[:-1] * self._design_kappa_max()
+            command[-1] = base
+            return command
         stroke_max = np.array([cable.stroke_max for cable in self.design.cables])
         return np.append((action[:-1] + 1.0) / 2.0 * stroke_max, base)
+
+    def _design_kappa_max(self) -> np.ndarray:
+        """The design's κ_max per bending DoF, 1/m; kept while ``design`` is the same object
+        (an env replaces it with its parameters after construction)."""
+        if self._kappa_max is None or self._kappa_max[0] is not self.design:
+            kappa = np.array([dof.curvature_max for _, dof in self.design.bending_dofs])
+            self._kappa_max = (self.design, kappa)
+        return self._kappa_max[1]
 
     def configuration_command(self, action: np.ndarray) -> np.ndarray:
         """FEM cable strokes and base realizing a proxy-layout action open-loop.
@@ -389,24 +400,26 @@ class CubePush(Task):
 
     def _push_face_centre(self, pose: np.ndarray) -> np.ndarray:
         """Centre of the cube's vertical face whose outward normal points away from the goal."""
-        w, x, y, z = pose[3:]
+        # In Python floats: numpy's overhead on 3-vectors was most of the reward's cost.
+        px, py, pz, w, x, y, z = pose.tolist()
         # The cube's body x and z axes (columns of its rotation matrix), i.e. the normals
         # of its vertical faces.
-        axis_x = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
-        axis_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
-        to_goal = np.array([self.goal[0] - pose[0], 0.0, self.goal[1] - pose[2]])
+        axis_x = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
+        axis_z = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+        to_goal_x, to_goal_z = self.goal[0] - px, self.goal[1] - pz
         half = self.scene.object("cube").size
-        normals = (axis_x, axis_z, -axis_x, -axis_z)
+        normals = (axis_x, axis_z, tuple(-c for c in axis_x), tuple(-c for c in axis_z))
         extents = (half[0] / 2, half[2] / 2, half[0] / 2, half[2] / 2)
-        face = min(range(4), key=lambda i: normals[i] @ to_goal)
-        return pose[:3] + extents[face] * normals[face]
+        face = min(range(4), key=lambda i: normals[i][0] * to_goal_x + normals[i][2] * to_goal_z)
+        centre = (px, py, pz)
+        return np.array([centre[k] + extents[face] * normals[face][k] for k in range(3)])
 
     def _potentials(self, sim: Simulation) -> tuple[float, float]:
         """(Φ(d), c): the distance and contact potentials of the reward (see the class)."""
         pose = sim.object_pose("cube")
         d = float(np.hypot(pose[0] - self.goal[0], pose[2] - self.goal[1]))
         face = self._push_face_centre(pose)
-        d_face = float(np.sqrt(np.min(np.sum((sim.skeleton_points() - face) ** 2, axis=1))))
+        d_face = float(np.sqrt(((sim.skeleton_points() - face) ** 2).sum(axis=1).min()))
         d0 = self.initial_distance
         return -min(d, d0) / d0, min(1.0, 0.05 / max(d_face, 1e-9))
 
