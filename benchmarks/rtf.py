@@ -4,7 +4,7 @@ Prints a markdown table in the layout of the paper's speed table. Runs pinned to
 with single-threaded BLAS. The Trunk runs a scripted push that keeps the trunk pressing
 the cube, the configuration with the most contacts.
 
-    python benchmarks/rtf.py [--steps N] [--repeats R]
+    python benchmarks/rtf.py [--steps N] [--repeats R] [--ids ID ...]
 """
 
 from __future__ import annotations
@@ -83,6 +83,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=50, help="env steps per measurement")
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     parser.add_argument("--fem-steps", type=int, default=10, help="env steps for FEM IDs")
+    parser.add_argument("--ids", nargs="+", help="only these environment IDs (default: all)")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -90,6 +91,8 @@ def main() -> None:
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     for env_id, (task, fidelity) in registry.env_ids().items():
+        if args.ids and env_id not in args.ids:
+            continue
         for backend in registry.backend_names(fidelity, registry.task_design(task)):
             steps, repeats = (
                 (args.fem_steps, 1) if fidelity == "fem" else (args.steps, args.repeats)
