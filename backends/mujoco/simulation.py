@@ -40,8 +40,8 @@ MAX_POSITION = 10.0  # m: a state point farther than this from the origin has di
 # Newton's termination tolerance (scaled improvement and gradient). Its iterations are spent
 # finding the contacts' active set, which ends with an exact step, so a tighter tolerance
 # costs nothing measurable; at MuJoCo's 1e-8 a step could stop before the last active-set
-# change: the pushed cube's path then lay 0.33 mm from the converged one (1e-13) after
-# 15 s, at 1e-10 35 nm.
+# change: the pushed cube's path then came up to 0.4 mm from the converged one (1e-13)
+# over 15 s, at 1e-10 within 41 nm (benchmarks/mujoco_solver.py).
 SOLVER_TOLERANCE = 1e-10
 _BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
@@ -184,7 +184,7 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.tolerance = SOLVER_TOLERANCE
     # One constraint problem instead of one per island: the robot meets everything in its
-    # scene, so islands only add their bookkeeping (3.5 % of a Trunk push step, 8 % of a
+    # scene, so islands only add their bookkeeping (2-3.5 % of a Trunk push step, 8 % of a
     # Multigait gait step); converged, both give the same motion (2e-13 m).
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND
     world = spec.worldbody
