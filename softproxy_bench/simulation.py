@@ -53,6 +53,9 @@ class Simulation(Protocol):
     def surface_vertices(self) -> np.ndarray:
         """(M, 3) shared outer surface mesh, same vertex order on every backend, m."""
 
+    def mass_centre(self) -> np.ndarray:
+        """(3,) the robot's centre of mass (objects excluded), m."""
+
     def object_pose(self, name: str) -> np.ndarray:
         """(7,) position (m) and unit quaternion (w, x, y, z) of a scene object."""
 

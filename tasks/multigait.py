@@ -364,7 +364,10 @@ class WalkForward(Task):
     (3, m/s; zero after reset).
 
     ## Rewards
-    ``reward_forward``: the centre's displacement along +x during the step, m.
+    ``reward_forward``: the robot's mass centre's (its barycentre's) displacement along +x
+    during the step, m. The mass centre, not the state points' centroid: only external
+    forces move it, so without friction it stays put (the centroid moves with the shape —
+    a floating FEM body's slow shape modes gave the frictionless gait +0.68 mm a cycle).
 
     ## Starting State
     At rest, flat on the floor, centred at the origin; deterministic.
@@ -382,7 +385,8 @@ class WalkForward(Task):
     | ``n_segments`` | 4 | proxy segments per leg |
 
     ## Info
-    ``x_position`` (m): the centre's x; ``forward_distance`` (m): its x − its x at reset.
+    ``x_position`` (m): the mass centre's x; ``forward_distance`` (m): its x − its x at
+    reset.
 
     ## Version History
     - v0: initial release.
@@ -474,19 +478,23 @@ class WalkForward(Task):
 
     # Episode -----------------------------------------------------------------------------
     def _track(self, sim: Simulation) -> None:
-        """Keep the centre at this and the previous simulation time."""
+        """Keep the centre and the mass centre's x at this and the previous time."""
         if self._current is None or sim.time != self._current[0]:
             self._previous = self._current
-            self._current = (sim.time, sim.skeleton_points().mean(axis=0))
+            self._current = (
+                sim.time,
+                sim.skeleton_points().mean(axis=0),
+                float(sim.mass_centre()[0]),
+            )
 
     def reset(self, sim: Simulation, rng: np.random.Generator) -> None:
         self._previous = self._current = None
         self._track(sim)
         self._previous = self._current
-        self._x_start = float(self._current[1][0])
+        self._x_start = self._current[2]
 
     def _velocity(self) -> np.ndarray:
-        (t0, c0), (t1, c1) = self._previous, self._current
+        (t0, c0, _), (t1, c1, _) = self._previous, self._current
         return np.zeros(3) if t1 == t0 else (c1 - c0) / (t1 - t0)
 
     def observation(self, sim: Simulation) -> np.ndarray:
@@ -498,12 +506,12 @@ class WalkForward(Task):
 
     def reward_terms(self, sim: Simulation) -> dict[str, float]:
         self._track(sim)
-        return {"reward_forward": float(self._current[1][0] - self._previous[1][0])}
+        return {"reward_forward": self._current[2] - self._previous[2]}
 
     def success(self, sim: Simulation) -> bool:
         return False
 
     def info(self, sim: Simulation) -> dict[str, Any]:
         self._track(sim)
-        x = float(self._current[1][0])
+        x = self._current[2]
         return {"x_position": x, "forward_distance": x - self._x_start}

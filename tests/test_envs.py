@@ -83,6 +83,21 @@ def test_info_keys(env_id, backend):
     assert isinstance(info["is_success"], bool)
 
 
+def test_mass_centre_lies_inside_the_body(env_id, backend):
+    """The robot's centre of mass lies within its surface's bounding box (it is in the
+    convex hull of the body), at rest and after a step."""
+    env = make(env_id, backend)
+    env.reset(seed=1)
+    sim = env.unwrapped.simulation
+    for _ in range(2):
+        centre, surface = sim.mass_centre(), sim.surface_vertices()
+        assert centre.shape == (3,) and np.all(np.isfinite(centre))
+        assert np.all(centre >= surface.min(axis=0) - 1e-6), (centre, surface.min(axis=0))
+        assert np.all(centre <= surface.max(axis=0) + 1e-6), (centre, surface.max(axis=0))
+        env.step(np.ones(env.action_space.shape, dtype=np.float32))
+    env.close()
+
+
 def test_pickled_env_continues_identically(env_id, backend):
     env = make(env_id, backend)
     env.reset(seed=5)

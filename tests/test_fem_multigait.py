@@ -133,22 +133,24 @@ WALK_RESOLUTION = 0.75  # 2 680 nodes: at 0.5 one element spans a chamber's heig
 
 
 def forward_after_a_cycle(sequence, friction: float = 0.7) -> float:
-    """The state points' centroid's x after one cycle of ``sequence`` from rest, m
-    (the task's forward distance; dt = 0.03 s)."""
+    """The mass centre's x after one cycle of ``sequence`` from rest, m (the task's
+    forward distance; dt = 0.03 s)."""
     task = WalkForward(friction=friction)
     sim = PneumaticRobot(task.design, task.scene, dt=DT, resolution=WALK_RESOLUTION)
-    start = sim.skeleton_points().mean(axis=0)[0]
+    start = sim.mass_centre()[0]
     for action in sequence:
         sim.actuate(task.command(np.asarray(action), "fem"))
         sim.step(round(0.6 / DT))
-    return float(sim.skeleton_points().mean(axis=0)[0] - start)
+    return float(sim.mass_centre()[0] - start)
 
 
-def test_gait_walks_forward_and_its_reverse_does_not():
+def test_gait_walks_forward_by_friction():
     """One cycle of ROBOTS.md's gait moves the body forward (+x); the same switches in
-    reverse order move it backward. Measured at this setting: +0.21 and −0.23 mm (at
-    the default mesh and dt = 0.01 s: see benchmarks/multigait_walk.py)."""
+    reverse order do not (they move it backward); without friction the gait makes no
+    net progress (< 10 %: the mass centre moves only by the floor's friction). Measured
+    at this setting: +0.211 and −0.251 mm, μ = 0 −2e-7 mm (at the default mesh and
+    dt = 0.01 s: see benchmarks/multigait_walk.py)."""
     forward = forward_after_a_cycle(GAIT)
-    backward = forward_after_a_cycle(GAIT[::-1])
     assert forward > 0.1e-3, forward
-    assert backward < 0.0, backward
+    assert forward_after_a_cycle(GAIT[::-1]) < 0.0
+    assert abs(forward_after_a_cycle(GAIT, friction=0.0)) < 0.1 * forward

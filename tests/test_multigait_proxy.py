@@ -142,12 +142,17 @@ def test_actions_map_to_groups_and_levels():
 
 
 def test_observation_is_centred_points_and_velocity():
+    """State points about their centroid and its velocity; the reward is the mass centre's
+    forward displacement."""
     env = gym.make("Multigait-Proxy-v0")
     obs, info = env.reset(seed=0)
+    sim = env.unwrapped.simulation
     points, velocity = obs[:60].reshape(20, 3), obs[60:]
     np.testing.assert_allclose(points.mean(axis=0), 0.0, atol=1e-6)
     np.testing.assert_array_equal(velocity, 0.0)
-    x0 = info["x_position"]
+    x0, centroid = info["x_position"], sim.skeleton_points().mean(axis=0)
+    assert x0 == pytest.approx(sim.mass_centre()[0], abs=1e-12)
     obs, reward, _, _, info = env.step(np.array(GAIT[0], dtype=np.float32))
     assert reward == pytest.approx(info["x_position"] - x0, abs=1e-9)
-    assert obs[60] == pytest.approx(reward / 0.6, rel=1e-4)
+    moved = sim.skeleton_points().mean(axis=0) - centroid
+    np.testing.assert_allclose(obs[60:], moved / 0.6, rtol=1e-4, atol=1e-9)

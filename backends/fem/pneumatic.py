@@ -222,6 +222,10 @@ class PneumaticRobot:
     def surface_vertices(self) -> np.ndarray:
         return self._surface_map(self.fem.positions)
 
+    def mass_centre(self) -> np.ndarray:
+        masses = self.fem.masses
+        return masses @ self.fem.positions / masses.sum()
+
     def object_pose(self, name: str) -> np.ndarray:
         raise KeyError(f"no object {name!r}: the {self.design.name} scene has no objects")
 

@@ -271,6 +271,10 @@ class FEMRobot:
     def surface_vertices(self) -> np.ndarray:
         return self._surface_map(self.fem.positions)
 
+    def mass_centre(self) -> np.ndarray:
+        masses = self.fem.masses
+        return masses @ self.fem.positions / masses.sum()
+
     def object_pose(self, name: str) -> np.ndarray:
         return self._body(name).pose
 

@@ -354,6 +354,9 @@ class MujocoProxy(SkinnedProxy):
         self._frame_rows = self._frames()
         self._n_bend = len(design.bending_dofs)
         self._objects = {obj.name: self.model.joint(obj.name).qposadr[0] for obj in scene.objects}
+        # The robot's root body: its subtree holds every robot body and no object.
+        root = "base" if design.base is not None else f"{design.beams[0].name}_0"
+        self._root = self.model.body(root).id
         self.reset()
 
     def _frames(self) -> np.ndarray:
@@ -440,6 +443,11 @@ class MujocoProxy(SkinnedProxy):
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
         rotations = np.concatenate((self.data.xmat, self.data.site_xmat))[self._frame_rows]
         return self._read_positions(), rotations.reshape(-1, 3, 3)
+
+    def mass_centre(self) -> np.ndarray:
+        # Computed with the body poses, at the state the last step started from (as the
+        # state points).
+        return self.data.subtree_com[self._root].copy()
 
     def object_pose(self, name: str) -> np.ndarray:
         adr = self._object_address(name)

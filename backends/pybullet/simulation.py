@@ -796,6 +796,18 @@ class PybulletProxy(SkinnedProxy):
         unique, self._frame_index = np.unique(links[self._link_frames], return_inverse=True)
         self._links = unique.tolist()
         self._frame_offset = model.frame_offset
+        # Physical masses of the base and of every link, kg (the centre of mass): the
+        # shadow chain's, where the stepped one carries the contact armature as mass.
+        body, client = model.body, self._client
+        if self._shadow >= 0:
+            body, client = self._shadow_body, self._shadow
+        n_links = pybullet.getNumJoints(body, physicsClientId=client)
+        self._masses = np.array(
+            [
+                pybullet.getDynamicsInfo(body, link, physicsClientId=client)[0]
+                for link in range(-1, n_links)
+            ]
+        )
         # A floating design's floor contacts (see _floor_contacts).
         self._spheres = len(model.sphere_radii) > 0
         if self._spheres:
@@ -1039,6 +1051,15 @@ class PybulletProxy(SkinnedProxy):
         rotations = _matrices(poses[:, 3:])
         positions = poses[:, :3] + self._frame_offset[:, None] * rotations[:, :, 0]
         return positions, rotations
+
+    def mass_centre(self) -> np.ndarray:
+        kw, body = self._kw, self._model.body
+        # pybullet's base and link world positions are their centres of mass.
+        centres = [pybullet.getBasePositionAndOrientation(body, **kw)[0]]
+        if len(self._masses) > 1:
+            states = pybullet.getLinkStates(body, list(range(len(self._masses) - 1)), **kw)
+            centres += [state[0] for state in states]
+        return self._masses @ np.array(centres) / self._masses.sum()
 
     def object_pose(self, name: str) -> np.ndarray:
         position, (x, y, z, w) = pybullet.getBasePositionAndOrientation(
