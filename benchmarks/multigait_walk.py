@@ -3,9 +3,10 @@
     python benchmarks/multigait_walk.py [--cycles N] [--dt DT] [--resolution R]
 
 Runs ``GAIT`` (tasks.multigait) for N cycles of 7 env steps from rest on the MuJoCo and
-pybullet proxies and on the FEM, and prints a markdown table of the body centre's forward
-distance (mm, over whole cycles, so the shape is the resting one at both ends), per cycle,
-with the FEM's wall time and real-time factor (one core).
+pybullet proxies (the design's own, "nominal", and the shipped calibrated ones) and on
+the FEM, and prints a markdown table of the body centre's forward distance (mm, over whole
+cycles, so the shape is the resting one at both ends), per cycle, with the real-time
+factor of the gait run (one core).
 """
 
 from __future__ import annotations
@@ -46,8 +47,16 @@ def main() -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     cases = {"gait": (GAIT, {}), "reversed": (GAIT[::-1], {}), "μ = 0": (GAIT, {"friction": 0.0})}
     models = {
-        "proxy (mujoco)": ("Multigait-Proxy-v0", {"backend": "mujoco"}),
-        "proxy (pybullet)": ("Multigait-Proxy-v0", {"backend": "pybullet"}),
+        "proxy (mujoco, nominal)": (
+            "Multigait-Proxy-v0",
+            {"backend": "mujoco", "params": "nominal"},
+        ),
+        "proxy (mujoco, calibrated)": ("Multigait-Proxy-v0", {"backend": "mujoco"}),
+        "proxy (pybullet, nominal)": (
+            "Multigait-Proxy-v0",
+            {"backend": "pybullet", "params": "nominal"},
+        ),
+        "proxy (pybullet, calibrated)": ("Multigait-Proxy-v0", {"backend": "pybullet"}),
         "FEM": ("Multigait-FEM-v0", {"backend_options": {"resolution": args.resolution}}),
     }
     print(f"dt = {args.dt} s, {args.cycles} cycle(s) of {len(GAIT)} steps of 0.6 s")
