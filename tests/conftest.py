@@ -20,7 +20,9 @@ def env_cases() -> list[tuple[str, str]]:
 # largest benchmarked dt so the registry-wide suite stays fast (by ID, else by fidelity).
 FAST_KWARGS = {
     "fem": {"dt": 0.03, "backend_options": {"resolution": 1}},
-    "Multigait-FEM-v0": {"dt": 0.03, "backend_options": {"resolution": 0.5}},
+    # 0.75 (2 680 nodes): at 0.5 one element spans a chamber's height, and 3 of 6 random
+    # 5-step episodes ended diverged ("a node started below the floor"); none at 0.75.
+    "Multigait-FEM-v0": {"dt": 0.03, "backend_options": {"resolution": 0.75}},
 }
 
 
