@@ -14,8 +14,8 @@ A and K depend on the state only through the element rotations R (the corotation
 K = R K₀ Rᵀ), so :meth:`FEMSimulation.prepare_step` can keep the last factorization while
 no element has turned by more than ``max_rotation_drift`` since it was made: the step is
 then the same linearly implicit Euler with a slightly stale Jacobian (a W-method; the
-forces f(x) stay exact, so equilibria and the work of the forces are unchanged), and the
-assembly and factorization — half a Trunk step — are skipped. ``max_rotation_drift = 0``
+forces f(x) stay exact, so its equilibria are unchanged), and the assembly and
+factorization — half a Trunk step — are skipped. ``max_rotation_drift = 0``
 (the default) refactors every step as SOFA does.
 
 A step is two halves so that constraints (contact, cables) can be added between them:
@@ -64,8 +64,8 @@ class StepSystem:
         free_positions: (N, 3) end-of-step positions without constraint impulses, m.
         dt: the step h, s.
         columns: A⁻¹ eⱼ by free-DOF index j, kept while the factorization is; filled by
-            :meth:`compliance` for rows that act on one node (contacts), so a contact that
-            persists costs no solve until the next refactorization.
+            :meth:`response` for rows on at most 3 DOFs (a node's contact rows), so a
+            contact that persists costs no solve until the next refactorization.
     """
 
     matrix: sp.csr_array
