@@ -311,7 +311,6 @@ class CubePush(Task):
         self.goal = np.array([np.mean(goal_x_range), np.mean(goal_z_range)])
         self.initial_distance = 1.0
         self._last_potentials = (0.0, 0.0)  # (distance, contact) at the previous step
-        self._kappa_max: tuple[RobotDesign, np.ndarray] | None = None  # (design, its κ_max)
 
     # Spaces and commands ---------------------------------------------------------------
     def action_space(self, fidelity: Fidelity) -> gym.spaces.Box:
@@ -326,20 +325,10 @@ class CubePush(Task):
         low, high = self.design.base.range
         base = low + (action[-1] + 1.0) / 2.0 * (high - low)
         if fidelity == "proxy":
-            command = np.empty(len(action))
-            command[:-1] = action[:-1] * self._design_kappa_max()
-            command[-1] = base
-            return command
+            kappa_max = np.array([dof.curvature_max for _, dof in self.design.bending_dofs])
+            return np.append(action[:-1] * kappa_max, base)
         stroke_max = np.array([cable.stroke_max for cable in self.design.cables])
         return np.append((action[:-1] + 1.0) / 2.0 * stroke_max, base)
-
-    def _design_kappa_max(self) -> np.ndarray:
-        """The design's κ_max per bending DoF, 1/m; kept while ``design`` is the same object
-        (an env replaces it with its parameters after construction)."""
-        if self._kappa_max is None or self._kappa_max[0] is not self.design:
-            kappa = np.array([dof.curvature_max for _, dof in self.design.bending_dofs])
-            self._kappa_max = (self.design, kappa)
-        return self._kappa_max[1]
 
     def configuration_command(self, action: np.ndarray) -> np.ndarray:
         """FEM cable strokes and base realizing a proxy-layout action open-loop.
