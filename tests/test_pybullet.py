@@ -431,3 +431,28 @@ def test_multigait_leg_curls_down_into_an_arc(leg):
     spine = positions[np.concatenate([skeleton.beam_frames[0], skeleton.beam_frames[1]])]
     assert np.linalg.svd(spine - spine.mean(axis=0), compute_uv=False)[1] < 1e-5
     sim.close()
+
+
+@pytest.mark.parametrize(
+    "env_id, action",
+    [("Trunk-Proxy-v0", (0.0, 0.5, 0.0, 0.5, 1.0)), ("Multigait-Proxy-v0", GAIT[3])],
+)
+def test_mass_centre_agrees_with_mujoco(env_id, action):
+    """Both engines put the same masses at the same places: the mass centres agree at rest
+    (measured 9 µm Trunk, 1e-18 m Multigait) and follow the same motion to 5 % of it after
+    3 env steps (measured 6 µm of 30 mm, 0.11 mm of 3.3 mm). The contact armature that
+    pybullet's Trunk chain carries as mass must not count (it put the centre 60 mm off)."""
+    centres = {}
+    for backend in ("mujoco", "pybullet"):
+        env = gym.make(env_id, backend=backend, params="nominal").unwrapped
+        env.reset(seed=0)
+        rest = env.simulation.mass_centre()
+        for _ in range(3):
+            env.step(np.asarray(action, dtype=np.float32))
+        centres[backend] = rest, env.simulation.mass_centre()
+        env.close()
+    (rest_m, moved_m), (rest_b, moved_b) = centres["mujoco"], centres["pybullet"]
+    assert np.abs(rest_m - rest_b).max() < 5e-5
+    motion = np.abs(moved_m - rest_m).max()
+    assert motion > 1e-3
+    assert np.abs(moved_m - moved_b).max() < 0.05 * motion
