@@ -135,9 +135,23 @@ class SoftRobotEnv(gym.Env):
             raise ValueError(
                 f"action must have shape {self.action_space.shape}, got {action.shape}"
             )
-        if not np.all(np.isfinite(action)):
+        # Array methods rather than np.all/np.clip: their Python wrappers cost more than the
+        # work on a few numbers, at every step.
+        if not np.isfinite(action).all():
             raise ValueError(f"action must be finite, got {action}")
-        return np.clip(action, -1.0, 1.0)
+        return action.clip(-1.0, 1.0)
+
+    def _observation_valid(self, obs: np.ndarray) -> bool:
+        """``observation_space.contains(obs)`` for the Box every task returns, without the
+        generic conversions that made it a tenth of the Python time of a proxy step: the
+        dtype must cast to the space's, the shape match and every value lie within the
+        bounds; NaN fails both comparisons, so a non-finite value is out of bounds."""
+        space = self.observation_space
+        return (
+            obs.shape == space.shape
+            and (obs.dtype == space.dtype or np.can_cast(obs.dtype, space.dtype))
+            and bool((obs >= space.low).all() and (obs <= space.high).all())
+        )
 
     def _info(self) -> dict[str, Any]:
         return {
@@ -172,7 +186,7 @@ class SoftRobotEnv(gym.Env):
         try:
             self.simulation.step(self.substeps)
             obs = self.task.observation(self.simulation)
-            if not self.observation_space.contains(obs):
+            if not self._observation_valid(obs):
                 raise SimulationDiverged("observation became non-finite or left its bounds")
         except SimulationDiverged as err:
             info = {"sim_time": self.simulation.time, "is_success": False, "diverged": True}

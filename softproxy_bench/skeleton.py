@@ -175,7 +175,8 @@ class SkinnedProxy(abc.ABC):
 
     def _init_skeleton(self, design: RobotDesign) -> None:
         self._low, self._high, self._rate = design.configuration_limits()
-        self._reach: dict[tuple[int, float], np.ndarray] = {}  # (n, dt) -> r·i·dt, i = 1…n
+        # (n, dt) -> (r·i·dt, −r·i·dt), i = 1…n: an env steps by the same n every time.
+        self._reach: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
         self._skeleton = Skeleton.from_design(design)
         self._state_j, self._state_k, w = self._skeleton.points_along(design.n_state_points)
         self._state_w, self._state_1mw = w[:, None], (1 - w)[:, None]
@@ -193,14 +194,19 @@ class SkinnedProxy(abc.ABC):
         command = np.asarray(command, dtype=float)
         if command.shape != self._target.shape:
             raise ValueError(f"command must have shape {self._target.shape}, got {command.shape}")
-        self._target = np.clip(command, self._low, self._high)
+        # The array method is np.clip without its Python wrapper (half the cost).
+        self._target = command.clip(self._low, self._high)
 
-    def _ramp(self, n: int, dt: float) -> np.ndarray:
-        """(n, C) commands of the next n steps: c_i = c_0 + clip(target − c_0, ±r·i·dt)."""
-        reach = self._reach.get((n, dt))
-        if reach is None:  # an env steps by the same n every time
-            reach = self._reach[n, dt] = self._rate * dt * np.arange(1, n + 1)[:, None]
-        return self._commanded + np.clip(self._target - self._commanded, -reach, reach)
+    def _ramp(self, n: int, dt: float, out: np.ndarray | None = None) -> np.ndarray:
+        """(n, C) commands of the next n steps: c_i = c_0 + clip(target − c_0, ±r·i·dt);
+        written into ``out`` where given."""
+        bounds = self._reach.get((n, dt))
+        if bounds is None:
+            reach = self._rate * dt * np.arange(1, n + 1)[:, None]
+            bounds = self._reach[n, dt] = (reach, -reach)
+        reach, minus_reach = bounds
+        step = (self._target - self._commanded).clip(minus_reach, reach)
+        return np.add(self._commanded, step, out=out)
 
     @abc.abstractmethod
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
@@ -209,6 +215,12 @@ class SkinnedProxy(abc.ABC):
     def _read_positions(self) -> np.ndarray:
         """The engine's current frame positions (F, 3) m: all the state points need."""
         return self.frames()[0]
+
+    def _read_state_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current positions (N, 3) m of the two frames j and k that each state point
+        interpolates; a backend may read them from the engine without the other frames."""
+        positions = self._read_positions()
+        return positions[self._state_j], positions[self._state_k]
 
     def _frames_changed(self) -> None:
         self._frames_cache = None
@@ -226,11 +238,8 @@ class SkinnedProxy(abc.ABC):
         """(N, 3) state points along the skeleton, m, read-only (a task asks for them
         several times a step)."""
         if self._points_cache is None:
-            positions = self._read_positions()
-            points = (
-                self._state_1mw * positions[self._state_j]
-                + self._state_w * positions[self._state_k]
-            )
+            frame_j, frame_k = self._read_state_frames()
+            points = self._state_1mw * frame_j + self._state_w * frame_k
             points.setflags(write=False)
             self._points_cache = points
         return self._points_cache

@@ -27,6 +27,7 @@ Choices beyond the reference, written down here as the brief asks:
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -323,10 +324,14 @@ class CubePush(Task):
 
     def command(self, action: np.ndarray, fidelity: Fidelity) -> np.ndarray:
         low, high = self.design.base.range
-        base = low + (action[-1] + 1.0) / 2.0 * (high - low)
         if fidelity == "proxy":
-            kappa_max = np.array([dof.curvature_max for _, dof in self.design.bending_dofs])
-            return np.append(action[:-1] * kappa_max, base)
+            # In Python floats (the same IEEE products as numpy's): np.append and numpy
+            # scalars cost more than the arithmetic on five numbers, at every step.
+            *bend, base = action.tolist()
+            kappa_max = [dof.curvature_max for _, dof in self.design.bending_dofs]
+            command = [a * kappa for a, kappa in zip(bend, kappa_max, strict=True)]
+            return np.array([*command, low + (base + 1.0) / 2.0 * (high - low)])
+        base = low + (action[-1] + 1.0) / 2.0 * (high - low)
         stroke_max = np.array([cable.stroke_max for cable in self.design.cables])
         return np.append((action[:-1] + 1.0) / 2.0 * stroke_max, base)
 
@@ -376,16 +381,24 @@ class CubePush(Task):
             sim.set_object_pose("cube", pose)
         self.goal = np.array([rng.uniform(*self.goal_x_range), rng.uniform(*self.goal_z_range)])
         self.initial_distance = max(self._distance(sim), 1e-6)
-        self._last_potentials = self._potentials(sim)
+        self._last_potentials = self._potentials(sim)[:2]
 
     def _distance(self, sim: Simulation) -> float:
-        pose = sim.object_pose("cube")
-        return float(np.hypot(pose[0] - self.goal[0], pose[2] - self.goal[1]))
+        return self._goal_distance(sim.object_pose("cube"))
+
+    def _goal_distance(self, pose: np.ndarray) -> float:
+        """The cube–goal distance d in x–z, m, for the cube at ``pose``."""
+        x, _, z = pose[:3].tolist()
+        goal_x, goal_z = self.goal.tolist()
+        # np.hypot, not math.hypot: the two round differently in the last bit.
+        return float(np.hypot(x - goal_x, z - goal_z))
 
     def observation(self, sim: Simulation) -> np.ndarray:
+        # Cast while concatenating: one array instead of a float64 one and its copy.
         return np.concatenate(
-            [sim.skeleton_points().ravel(), sim.object_pose("cube")[:3], self.goal]
-        ).astype(np.float32)
+            (sim.skeleton_points().ravel(), sim.object_pose("cube")[:3], self.goal),
+            dtype=np.float32,
+        )
 
     def _push_face_centre(self, pose: np.ndarray) -> np.ndarray:
         """Centre of the cube's vertical face whose outward normal points away from the goal."""
@@ -395,31 +408,42 @@ class CubePush(Task):
         # of its vertical faces.
         axis_x = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
         axis_z = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-        to_goal_x, to_goal_z = self.goal[0] - px, self.goal[1] - pz
-        half = self.scene.object("cube").size
-        normals = (axis_x, axis_z, tuple(-c for c in axis_x), tuple(-c for c in axis_z))
-        extents = (half[0] / 2, half[2] / 2, half[0] / 2, half[2] / 2)
-        face = min(range(4), key=lambda i: normals[i][0] * to_goal_x + normals[i][2] * to_goal_z)
-        centre = (px, py, pz)
-        return np.array([centre[k] + extents[face] * normals[face][k] for k in range(3)])
+        goal_x, goal_z = self.goal.tolist()
+        to_goal_x, to_goal_z = goal_x - px, goal_z - pz
+        size = self.scene.object("cube").size
+        # The face whose normal points most away from the goal (the first of equals, in
+        # the order +x, +z, −x, −z); a negated normal's alignment is the negated one's.
+        along_x = axis_x[0] * to_goal_x + axis_x[2] * to_goal_z
+        along_z = axis_z[0] * to_goal_x + axis_z[2] * to_goal_z
+        alignments = [along_x, along_z, -along_x, -along_z]
+        face = alignments.index(min(alignments))
+        normal = (axis_x, axis_z)[face % 2]
+        offset = size[0] / 2 if face % 2 == 0 else size[2] / 2
+        if face >= 2:
+            offset = -offset  # −(e·n) is e·(−n), exactly
+        return np.array([px + offset * normal[0], py + offset * normal[1], pz + offset * normal[2]])
 
-    def _potentials(self, sim: Simulation) -> tuple[float, float]:
-        """(Φ(d), c): the distance and contact potentials of the reward (see the class)."""
+    def _potentials(self, sim: Simulation) -> tuple[float, float, float]:
+        """(Φ(d), c, d): the distance and contact potentials of the reward (see the class)
+        and the distance d itself, from one read of the cube's pose."""
         pose = sim.object_pose("cube")
-        d = float(np.hypot(pose[0] - self.goal[0], pose[2] - self.goal[1]))
-        face = self._push_face_centre(pose)
-        d_face = float(np.sqrt(((sim.skeleton_points() - face) ** 2).sum(axis=1).min()))
+        d = self._goal_distance(pose)
+        gap = sim.skeleton_points() - self._push_face_centre(pose)
+        # gap * gap is gap ** 2 (numpy squares by multiplying); math.sqrt on a Python
+        # float is np.sqrt's correctly rounded root without a numpy scalar.
+        d_face = math.sqrt(float((gap * gap).sum(axis=1).min()))
         d0 = self.initial_distance
-        return -min(d, d0) / d0, min(1.0, 0.05 / max(d_face, 1e-9))
+        return -min(d, d0) / d0, min(1.0, 0.05 / max(d_face, 1e-9)), d
 
     def reward_terms(self, sim: Simulation) -> dict[str, float]:
-        distance, contact = self._potentials(sim)
+        distance, contact, d = self._potentials(sim)
         last_distance, last_contact = self._last_potentials
         self._last_potentials = (distance, contact)
         return {
             "reward_distance": distance - last_distance,
             "reward_contact": 0.3 * (contact - last_contact),
-            "reward_success": self.success_bonus if self.success(sim) else 0.0,
+            # The test of success(sim), on the distance already at hand.
+            "reward_success": self.success_bonus if d < self.success_distance else 0.0,
         }
 
     def success(self, sim: Simulation) -> bool:

@@ -352,6 +352,9 @@ class MujocoProxy(SkinnedProxy):
         self.data = mujoco.MjData(self.model)
         self._init_skeleton(design)
         self._frame_rows = self._frames()
+        # The state points' two frames as rows of the same poses: fixed by the model, so
+        # a step reads them in one indexing each (skeleton.SkinnedProxy.skeleton_points).
+        self._state_rows = self._frame_rows[self._state_j], self._frame_rows[self._state_k]
         self._n_bend = len(design.bending_dofs)
         self._objects = {obj.name: self.model.joint(obj.name).qposadr[0] for obj in scene.objects}
         # The robot's root body: its subtree holds every robot body and no object.
@@ -408,19 +411,24 @@ class MujocoProxy(SkinnedProxy):
         first one that all later steps repeat: the bending motors' curvatures (1/m), then
         the base servos' position (m) and velocity feed-forward (the ramp's, m/s)."""
         dt = self.dt
-        commanded = self._ramp(n, dt)
-        ctrl = np.empty((n, self.model.nu))
-        ctrl[:, : self._n_bend] = commanded[:, : self._n_bend]
+        # Row 0 holds the command the steps start from, rows 1…n the steps' controls. The
+        # actuators come in the command's order (bending motors, then the base position
+        # servo) and the base velocity servo last: the ramp goes straight into the first
+        # columns, and the velocity is the difference of consecutive base positions.
+        rows = np.empty((n + 1, self.model.nu))
+        size = len(self._commanded)
+        rows[0, :size] = self._commanded
+        self._ramp(n, dt, out=rows[1:, :size])
         if self.design.base is not None:
-            base = commanded[:, -1]
-            ctrl[:, self._n_bend] = base
-            velocity = ctrl[:, self._n_bend + 1]
-            velocity[0] = base[0] - self._commanded[-1]
-            np.subtract(base[1:], base[:-1], out=velocity[1:])
+            velocity = rows[1:, -1]
+            np.subtract(rows[1:, size - 1], rows[:-1, size - 1], out=velocity)
             velocity /= dt
-        changes = (ctrl[1:] != ctrl[:-1]).any(axis=1).nonzero()[0]
-        self._commanded = commanded[-1].copy()
-        return ctrl[: changes[-1] + 2 if changes.size else 1]
+        ctrl = rows[1:]
+        self._commanded = ctrl[-1, :size].copy()
+        # The last step whose controls differ from the step before, from the flat index of
+        # the last element that differs (cheaper than a per-row any()).
+        changes = (ctrl[1:] != ctrl[:-1]).ravel().nonzero()[0]
+        return ctrl[: changes[-1] // ctrl.shape[1] + 2 if changes.size else 1]
 
     def _check(self) -> None:
         data = self.data
@@ -439,6 +447,10 @@ class MujocoProxy(SkinnedProxy):
 
     def _read_positions(self) -> np.ndarray:
         return np.concatenate((self.data.xpos, self.data.site_xpos))[self._frame_rows]
+
+    def _read_state_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        positions = np.concatenate((self.data.xpos, self.data.site_xpos))
+        return positions[self._state_rows[0]], positions[self._state_rows[1]]
 
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
         rotations = np.concatenate((self.data.xmat, self.data.site_xmat))[self._frame_rows]
