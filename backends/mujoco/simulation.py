@@ -398,9 +398,10 @@ class MujocoProxy(SkinnedProxy):
         controls = self._controls(n)
         # Once the ramps reach their targets the controls stay constant: the steps from the
         # last distinct row on go to MuJoCo in one call.
-        for row in controls[:-1]:
-            data.ctrl[:] = row
-            mujoco.mj_step(model, data)
+        if len(controls) > 1:  # at dt = 0.01 s most env steps ramp within one step
+            for row in controls[:-1]:
+                data.ctrl[:] = row
+                mujoco.mj_step(model, data)
         data.ctrl[:] = controls[-1]
         mujoco.mj_step(model, data, n - len(controls) + 1)
         self._frames_changed()
