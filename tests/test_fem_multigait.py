@@ -42,7 +42,7 @@ def test_friction_impulses_stay_in_the_coulomb_cone():
     for action in GAIT[:2]:
         sim.actuate(task.command(np.asarray(action), "fem"))
         for _ in range(round(0.6 / DT)):
-            lagged, _ = sim.contact.warm_state()
+            lagged, *_ = sim.contact.warm_state()
             sim.step(1)
             solve = sim.last_solve
             impulses = sim.contact_impulses

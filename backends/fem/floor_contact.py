@@ -121,6 +121,9 @@ class FloorContact:
         dhat: the barrier's gap, m.
         xtol: Newton stops when its step moves no DOF by more than this over h, m.
         max_iter: cap on factorizations per step.
+        chord_tol: after a full Newton step that moved no DOF by more than this over h (m),
+            steps of at most this size may reuse its factorization (chord steps).
+        max_chord: cap on chord steps in a row; 0 turns them off (pure Newton).
     """
 
     def __init__(
@@ -135,6 +138,8 @@ class FloorContact:
         dhat: float = 1e-5,
         xtol: float = 1e-9,
         max_iter: int = 60,
+        chord_tol: float = 1e-6,
+        max_chord: int = 3,
     ) -> None:
         if matrix.shape != (3 * n_nodes, 3 * n_nodes):
             raise ValueError("FloorContact needs every DOF free (a floating body)")
@@ -145,6 +150,7 @@ class FloorContact:
         if not dhat > 0:
             raise ValueError(f"dhat must be > 0 m, got {dhat}")
         self.dhat, self.xtol, self.max_iter = float(dhat), float(xtol), max_iter
+        self.chord_tol, self.max_chord = float(chord_tol), int(max_chord)
         # κ (N/m): h²κ b''(d̂/2) = the mean diagonal of A on the normal DOFs.
         normal_diagonal = float(np.mean(matrix.diagonal()[2::3]))
         b2 = _barrier(np.array([self.dhat / 2]), self.dhat)[2][0]
@@ -164,17 +170,25 @@ class FloorContact:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the lagged normal impulses and the last step's Δv."""
+        """Forget the lagged normal impulses, the last step's Δv and its factorization."""
         self._normal = np.zeros(self.n_nodes)
         self._last_dv = np.zeros(3 * self.n_nodes)
+        self._factored = False
 
-    def warm_state(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._normal.copy(), self._last_dv.copy()
+    def warm_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """What the next step starts from: lagged normal impulses, last Δv, and the values
+        of the matrix last factorized (None if none), for a copy to continue identically."""
+        factored = self._C.data.copy() if self._factored else None
+        return self._normal.copy(), self._last_dv.copy(), factored
 
     def set_warm_state(self, state) -> None:
-        normal, last_dv = state
+        normal, last_dv, factored = state
         self._normal = np.array(normal, dtype=float)
         self._last_dv = np.array(last_dv, dtype=float)
+        self._factored = factored is not None
+        if self._factored:  # the same values factor to the same factorization
+            self._C.data[:] = factored
+            self.solver.factorize(self._C)
 
     def gaps(self, positions: np.ndarray) -> np.ndarray:
         """(N,) heights of points above the floor, m."""
@@ -238,25 +252,75 @@ class FloorContact:
             )
 
         C = self._C
-        pressures = np.zeros(k)
-        iterations = 0
-        for iteration in range(1, self.max_iter + 1):
-            iterations = iteration
+        Y = S = None  # A⁻¹Gᵀ and h² G A⁻¹ Gᵀ of the current factorization (the Schur part)
+
+        def newton_step(rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """The step δ and the pressures with the current factorization."""
+            delta = self.solver.solve(rhs)
+            if not k:
+                return delta, np.zeros(0)
+            p = np.linalg.solve(S, errors - h * (G @ (dv + delta)))
+            return delta + h * (Y @ p), p
+
+        def gradient_terms(dv: np.ndarray):
             d = d0 + h * dv[zdof]
             _, b1, b2 = _barrier(d, self.dhat)
             _, friction, hessian = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
-            C.data[:] = A.data
-            C.data[self._blocks[c].reshape(-1)] += hessian.reshape(-1)
-            C.data[self._diagonal[zdof]] += kappa * h * h * b2
             rhs = b - A @ dv
             rhs[rows_t] += friction.ravel()
             rhs[zdof] -= kappa * h * b1
+            return d, rhs, b2, hessian
+
+        pressures = np.zeros(k)
+        # Chord steps: near the solution the Hessian barely changes, so the factorization
+        # already made (this step's last, or the last step's) may finish the step with
+        # back-substitutions alone. A chord step is taken only while it stays below
+        # ``chord_tol`` and at most half the step before it (Newton's or a chord's): a
+        # contraction, so they converge to the step's solution (E's round-off hides their
+        # descent at these sizes); the first that does not falls back to a new
+        # factorization. In
+        # Newton's quadratic end this replaces the factorization spent on confirming a step
+        # far below the tolerance.
+        # The last step's factorization is of a nearby matrix (the contact terms a step
+        # apart, and A's change over one step).
+        chord = self._factored and self.max_chord > 0
+        if chord and k:
+            Y = self.solver.solve(G.T)
+            S = h * h * (G @ Y)
+        last = self.chord_tol / 0.5
+        iterations = 0
+        while True:
+            d, rhs, b2, hessian = gradient_terms(dv)
+            if chord:
+                for _ in range(self.max_chord):
+                    delta, p = newton_step(rhs)
+                    size = h * np.abs(delta).max()
+                    if not size <= 0.5 * last:
+                        break
+                    trial = dv + delta
+                    if (d0 + h * trial[zdof] <= 0.1 * d).any():  # nearing the floor
+                        break
+                    dv, pressures, last = trial, p, size
+                    if size <= self.xtol:
+                        break
+                    d, rhs, b2, hessian = gradient_terms(dv)
+                if last <= self.xtol:
+                    break
+            iterations += 1
+            if iterations > self.max_iter:
+                raise ContactNotConverged(
+                    f"floor contact: Newton not converged after {self.max_iter} factorizations "
+                    f"({len(c)} candidates); raise max_iter"
+                )
+            C.data[:] = A.data
+            C.data[self._blocks[c].reshape(-1)] += hessian.reshape(-1)
+            C.data[self._diagonal[zdof]] += kappa * h * h * b2
             self.solver.factorize(C)
-            delta = self.solver.solve(rhs)
+            self._factored = True
             if k:
                 Y = self.solver.solve(G.T)
-                pressures = np.linalg.solve(h * h * (G @ Y), errors - h * (G @ (dv + delta)))
-                delta = delta + h * (Y @ pressures)
+                S = h * h * (G @ Y)
+            delta, pressures = newton_step(rhs)
             if not np.isfinite(delta).all():
                 raise ContactNotConverged("floor contact: non-finite velocities")
             # Stay above the floor: at most 90 % of the way to it in one step.
@@ -272,15 +336,13 @@ class FloorContact:
                 slack = 1e-12 * abs(e0)
                 while alpha > 1e-6 and energy(dv + alpha * delta) > e0 + slack:
                     alpha *= 0.5
-            if h * np.abs(delta).max() <= self.xtol:  # converged, whatever round-off lets E do
+            size = h * np.abs(delta).max()
+            if size <= self.xtol:  # converged, whatever round-off lets E do
                 dv = dv + delta
                 break
             dv = dv + alpha * delta
-        else:
-            raise ContactNotConverged(
-                f"floor contact: Newton not converged after {self.max_iter} factorizations "
-                f"({len(c)} candidates); raise max_iter"
-            )
+            chord = alpha == 1.0 and size <= self.chord_tol and self.max_chord > 0
+            last = size
         d = d0 + h * dv[zdof]
         lam_n = -h * kappa * _barrier(d, self.dhat)[1]
         _, friction, _ = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)

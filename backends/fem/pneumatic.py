@@ -37,6 +37,7 @@ from softproxy_bench.simulation import SimulationDiverged
 from .cavity import CavitySurface
 from .embedding import design_embeddings
 from .floor_contact import ContactNotConverged, FloorContact
+from .linsolve import make_solver
 from .simulation import FEMSimulation
 from .simulation import SimulationDiverged as FEMDiverged
 from .slab import slab_mesh
@@ -62,6 +63,9 @@ class PneumaticRobot:
         dhat: the contact barrier's gap: nodes rest within it below the floor's height, m.
         contact_max_iter: cap on the contact solver's factorizations per step; exceeding
             it raises SimulationDiverged.
+        max_rotation_drift: rad; the step matrix A is kept, not reassembled, while no
+            element has turned by more than this since it was built
+            (:class:`FEMSimulation`; 0: every step).
     """
 
     fidelity = "fem"
@@ -83,6 +87,7 @@ class PneumaticRobot:
         eps_v: float = 1e-4,
         dhat: float = 1e-5,
         contact_max_iter: int = 60,
+        max_rotation_drift: float = 0.005,
     ) -> None:
         if not self.supports(design):
             raise ValueError(
@@ -105,6 +110,7 @@ class PneumaticRobot:
             eps_v=eps_v,
             dhat=dhat,
             contact_max_iter=contact_max_iter,
+            max_rotation_drift=max_rotation_drift,
         )
         body = design.body
         slab = slab_mesh(body, design.cavities, resolution)
@@ -124,6 +130,7 @@ class PneumaticRobot:
             dt=dt,
             rayleigh=rayleigh,
             solver=solver,
+            max_rotation_drift=max_rotation_drift,
         )
         self.cavities = [CavitySurface(f, self.mesh.n_nodes) for f in slab.cavity_faces]
         self.rest_volumes = np.array([c.volume(self.mesh.nodes) for c in self.cavities])
@@ -136,7 +143,8 @@ class PneumaticRobot:
             self.mesh.n_nodes,
             A,
             dt,
-            self.fem.solver,
+            # Its own solver: it keeps its factorization across steps for chord steps.
+            make_solver(solver),
             height=float(floor.point[2]),
             mu=design.friction,
             eps_v=eps_v,
@@ -241,6 +249,7 @@ class PneumaticRobot:
             "args": (self.design, self.scene, self.dt),
             "options": self._options,
             "fem": (self.fem.positions.copy(), self.fem.velocities.copy(), self.fem.time),
+            "matrix": self.fem.matrix_state(),
             "warm": self.contact.warm_state(),
             "robot": {
                 "_commanded": self._commanded.copy(),
@@ -255,5 +264,6 @@ class PneumaticRobot:
         positions, velocities, time = state["fem"]
         self.fem.set_state(positions, velocities)
         self.fem._time = time
+        self.fem.restore_matrix(state["matrix"])
         self.contact.set_warm_state(state["warm"])
         self.__dict__.update(state["robot"])

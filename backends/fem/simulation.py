@@ -15,8 +15,10 @@ K = R K₀ Rᵀ), so :meth:`FEMSimulation.prepare_step` can keep the last factor
 no element has turned by more than ``max_rotation_drift`` since it was made: the step is
 then the same linearly implicit Euler with a slightly stale Jacobian (a W-method; the
 forces f(x) stay exact, so its equilibria are unchanged), and the assembly and
-factorization — half a Trunk step — are skipped. ``max_rotation_drift = 0``
-(the default) refactors every step as SOFA does.
+factorization — half a Trunk step — are skipped. :meth:`FEMSimulation.linearize_step`
+keeps A itself by the same rule (for a caller that factors A plus its own terms), skipping
+the assembly. ``max_rotation_drift = 0`` (the default) rebuilds and refactors every step
+as SOFA does.
 
 A step is two halves so that constraints (contact, cables) can be added between them:
 :meth:`FEMSimulation.prepare_step` assembles and factors A and returns a
@@ -154,9 +156,10 @@ class FEMSimulation:
         max_strain: a corotated strain (Frobenius norm) above this means the simulation
             exploded: :class:`SimulationDiverged` is raised.
         labels: (T,) index of each tet's material in a sequence ``material``.
-        max_rotation_drift: rad; :meth:`prepare_step` reuses the last factorization of A
-            while every element's rotation is within this angle of the one A was built
-            with (0: rebuild and refactor every step).
+        max_rotation_drift: rad; :meth:`prepare_step` reuses the last factorization of A,
+            and :meth:`linearize_step` the last A, while every element's rotation is
+            within this angle of the one A was built with (0: rebuild and refactor every
+            step).
     """
 
     def __init__(
@@ -217,6 +220,7 @@ class FEMSimulation:
         self._external = np.zeros_like(self._x)
         self._pending: tuple[np.ndarray, np.ndarray] | None = None
         self._invalidate_factorization()
+        self._matrix_rotations: np.ndarray | None = None
 
     def _invalidate_factorization(self) -> None:
         """The next :meth:`prepare_step` rebuilds and refactors A."""
@@ -332,20 +336,42 @@ class FEMSimulation:
         at Δv = 0 (x + h v, fixed nodes moving to their targets): commit it with
         :meth:`finish_step` (``velocity_change`` the (N, 3) Δv, zero on fixed nodes) —
         for a caller that solves its own system with A (a constraint solver that factors
-        A plus a shift, say). :meth:`prepare_step` is this plus the factorization and the
-        free solve.
+        A plus its own terms, say). :meth:`prepare_step` is this plus the factorization and
+        the free solve. A is the last one, not reassembled, while no element has rotated
+        by more than ``max_rotation_drift`` since it was (b then uses its K, as the
+        kept factorization's step does).
 
         Returns:
-            (A, b): A (n_free, n_free) kg, owned by the simulation and overwritten by the
-            next linearization; b (n_free,) N·s.
+            (A, b): A (n_free, n_free) kg, owned by the simulation (read-only for the
+            caller: a later step may return it again); b (n_free,) N·s.
 
         Raises:
             SimulationDiverged: on an exploded strain.
         """
         state = self._evaluate_checked()
-        # A caller may change A's values (a shift): prepare_step must not reuse it.
+        # The caller factors its own matrix: prepare_step must not reuse its factorization.
         self._invalidate_factorization()
-        return self._assemble_matrix(state.rotations), self._linearize(state)
+        kept = (
+            self.max_rotation_drift > 0
+            and self._matrix_rotations is not None
+            and self._rotation_drift(self._matrix_rotations, state.rotations)
+            <= self.max_rotation_drift
+        )
+        if not kept:
+            self._assemble_matrix(state.rotations)
+        return self._matrix, self._linearize(state)
+
+    def matrix_state(self) -> np.ndarray | None:
+        """The rotations the kept A of :meth:`linearize_step` was assembled with (None if
+        none is kept), for a copy to continue bit for bit."""
+        return None if self._matrix_rotations is None else self._matrix_rotations.copy()
+
+    def restore_matrix(self, rotations: np.ndarray | None) -> None:
+        """Reassemble the kept A from :meth:`matrix_state`'s output."""
+        if rotations is None:
+            self._matrix_rotations = None
+        else:
+            self._assemble_matrix(np.array(rotations, dtype=float))
 
     def _evaluate_checked(self) -> ElasticState:
         state = self.elasticity.evaluate(self._x)
@@ -354,6 +380,7 @@ class FEMSimulation:
 
     def _assemble_matrix(self, rotations: np.ndarray) -> sp.csr_array:
         """Fill A = (1 + hα) M + (hβ + h²) K(R) in place (K_ff, K_fc kept for the rhs)."""
+        self._matrix_rotations = rotations
         h = self.dt
         alpha, beta = self.rayleigh
         K_ff, _ = self._assembler.assemble(rotations)
@@ -406,10 +433,11 @@ class FEMSimulation:
         self._columns = {j: column.copy() for j, column in state["columns"].items()}
         self.factorizations = state["factorizations"]
 
-    def _rotation_drift(self, rotations: np.ndarray) -> float:
-        """Largest angle between an element's rotation and the factorized one's, rad."""
+    @staticmethod
+    def _rotation_drift(reference: np.ndarray, rotations: np.ndarray) -> float:
+        """Largest angle between an element's rotation and its ``reference``, rad."""
         # tr(R₀ᵀ R) = 1 + 2 cos θ.
-        traces = np.einsum("tij,tij->t", self._factored_rotations, rotations)
+        traces = np.einsum("tij,tij->t", reference, rotations)
         return float(np.arccos(np.clip(0.5 * (traces.min() - 1.0), -1.0, 1.0)))
 
     @property
@@ -437,7 +465,8 @@ class FEMSimulation:
         state = self._evaluate_checked()
         stale = (
             self._factored_rotations is None
-            or self._rotation_drift(state.rotations) > self.max_rotation_drift
+            or self._rotation_drift(self._factored_rotations, state.rotations)
+            > self.max_rotation_drift
         )
         if stale:
             self._solver.factorize(self._assemble_matrix(state.rotations))
@@ -552,6 +581,7 @@ class FEMSimulation:
             self._static_solver = make_solver(self._solver_name)
         # The Newton iterations reassemble K, which a reused step matrix's rhs reads.
         self._invalidate_factorization()
+        self._matrix_rotations = None
         applied = self._applied_forces().ravel()[self.free_dofs]
         solver = self._static_solver
         # First step: linearized at the current state, with the prescribed jump of the
