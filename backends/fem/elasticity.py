@@ -7,6 +7,14 @@ held fixed, the element energy V (μ ε:ε + λ/2 tr(ε)²) gives the internal f
 tangent stiffness R Kₑ Rᵀ (Kₑ the linear element stiffness) — the usual corotational
 approximation, which drops the derivative of R.
 
+Nearly incompressible layers lock on linear tets: every tet's own volume constraint leaves
+a thin layer too few modes to bend (with the Multigait's bottom layer, ν = 0.49, the body
+walked 37 % less at twice the in-plane mesh). ``volume_groups`` relaxes it as a B-bar
+does: the tets of a group (a prism's three) share one volumetric strain
+θ = Σ Vₑ tr(εₑ) / Σ Vₑ in the λ term, the deviatoric μ term stays per tet (no zero-energy
+mode). Energy ½ λ V_g θ²; each tet's λ
+stress uses θ for its own trace, which is exactly that energy's gradient.
+
 Nothing here loops over elements or nodes in Python. Units: m, N, Pa, kg.
 """
 
@@ -107,6 +115,9 @@ class Corotational:
         material: Young's modulus, Poisson ratio, density — one :class:`Material` for the
             whole mesh, or a sequence of them indexed by ``labels``.
         labels: (T,) index into ``material`` of each tet's material (a sequence needs it).
+        volume_groups: (G, k) tet indices; each group's tets share one volumetric strain
+            (module docstring). A tet is in at most one group, a group's tets have one λ
+            and together the same number of nodes as every other group's.
 
     Attributes:
         lame_lambda, lame_mu: Lamé parameters, Pa: floats for one material, (T,) arrays
@@ -119,6 +130,7 @@ class Corotational:
         mesh: TetMesh,
         material: Material | Sequence[Material],
         labels: np.ndarray | None = None,
+        volume_groups: np.ndarray | None = None,
     ) -> None:
         self.mesh = mesh
         self.material = material
@@ -157,6 +169,13 @@ class Corotational:
             "tak,tbk->tab", self.gradients, self.gradients
         )
         self._scatter = mesh.tets.ravel()
+        self.groups = None if volume_groups is None else _VolumeGroups(self, volume_groups)
+
+    def _lambda_traces(self, traces: np.ndarray) -> np.ndarray:
+        """(T,) the trace each tet's λ term sees: its own, or its group's θ."""
+        if self.groups is None:
+            return traces
+        return self.groups.spread(traces)
 
     def lumped_masses(self) -> np.ndarray:
         """(N,) nodal masses, kg: a quarter of each tet's mass to each of its nodes."""
@@ -174,10 +193,12 @@ class Corotational:
         local = np.matmul(np.transpose(R, (0, 2, 1)), F)
         strain = 0.5 * (local + np.transpose(local, (0, 2, 1))) - np.eye(3)
         trace = np.einsum("tii->t", strain)
+        volumetric = self._lambda_traces(trace)
         stress = 2.0 * self._mu3 * strain
-        stress[:, [0, 1, 2], [0, 1, 2]] += (self.lame_lambda * trace)[:, None]
+        stress[:, [0, 1, 2], [0, 1, 2]] += (self.lame_lambda * volumetric)[:, None]
         energy_density = self.lame_mu * np.einsum("tij,tij->t", strain, strain)
-        energy_density += 0.5 * self.lame_lambda * trace**2
+        # Σ over a group of Vₑ tr(εₑ) θ is V_g θ²: the group's ½ λ V_g θ².
+        energy_density += 0.5 * self.lame_lambda * trace * volumetric
         # f_a = −V R σ ∇N_a (σ symmetric), (T, 4, 3).
         first_piola = np.matmul(R, stress) * self.volumes[:, None, None]
         element_forces = -np.matmul(self.gradients, np.transpose(first_piola, (0, 2, 1)))
@@ -226,8 +247,9 @@ class Corotational:
         hat[:, 1, 0], hat[:, 2, 0], hat[:, 2, 1] = omega[:, 2], -omega[:, 1], omega[:, 0]
         dR = np.matmul(R, hat)
         mu, lam = self._mu3, self._lam3
-        dP = 2.0 * mu * (dF - dR) + lam * (trace_S - 3.0)[:, None, None] * dR
-        dP += lam * np.einsum("tii->t", M)[:, None, None] * R
+        volumetric = self._lambda_traces(trace_S - 3.0)
+        dP = 2.0 * mu * (dF - dR) + lam * volumetric[:, None, None] * dR
+        dP += lam * self._lambda_traces(np.einsum("tii->t", M))[:, None, None] * R
         dP *= self.volumes[:, None, None]
         element = -np.matmul(self.gradients, np.transpose(dP, (0, 2, 1))).reshape(-1, 3)
         n = self.mesh.n_nodes
@@ -235,6 +257,54 @@ class Corotational:
             [np.bincount(self._scatter, weights=element[:, i], minlength=n) for i in range(3)],
             axis=1,
         )
+
+
+class _VolumeGroups:
+    """Groups of tets sharing one volumetric strain (see the module docstring)."""
+
+    def __init__(self, elasticity: Corotational, groups: np.ndarray) -> None:
+        groups = np.asarray(groups, dtype=np.int64)
+        T = elasticity.mesh.n_tets
+        if groups.ndim != 2 or groups.size == 0 or groups.min() < 0 or groups.max() >= T:
+            raise ValueError(f"volume_groups must be (G, k) indices of the {T} tets")
+        if len(np.unique(groups)) != groups.size:
+            raise ValueError("volume_groups: a tet is in more than one group")
+        lam = np.broadcast_to(elasticity.lame_lambda, (T,))[groups]
+        if not np.allclose(lam, lam[:, :1], rtol=1e-12):
+            raise ValueError("volume_groups: a group's tets must share one λ")
+        tets = elasticity.mesh.tets[groups]  # (G, k, 4)
+        nodes = [np.unique(g) for g in tets.reshape(len(groups), -1)]
+        if len({len(n) for n in nodes}) != 1:
+            raise ValueError("volume_groups: every group must span the same number of nodes")
+        self.tets = groups
+        self.nodes = np.array(nodes)  # (G, m) sorted
+        volumes = elasticity.volumes[groups]
+        self.volumes = volumes.sum(axis=1)  # (G,) V_g
+        self.fractions = volumes / self.volumes[:, None]  # (G, k) Vₑ / V_g
+        self.lame_lambda = lam[:, 0]
+        # (G, k, 4, m): corner a of the group's j-th tet is its node column n, weighted
+        # by Vₑ / V_g — ḡ_n = Σ (Vₑ/V_g) Rₑ ∇Nₐ is then one einsum.
+        position = np.stack(
+            [np.searchsorted(self.nodes[g], tets[g].ravel()) for g in range(len(groups))]
+        ).reshape(tets.shape)
+        self.weights = np.zeros((*tets.shape, self.nodes.shape[1]))
+        np.put_along_axis(
+            self.weights,
+            position[..., None],
+            self.fractions[:, :, None, None],
+            axis=-1,
+        )
+
+    def spread(self, traces: np.ndarray) -> np.ndarray:
+        """(T,) each grouped tet's trace replaced by its group's volume average."""
+        theta = np.einsum("gk,gk->g", traces[self.tets], self.fractions)
+        out = traces.copy()
+        out[self.tets] = theta[:, None]
+        return out
+
+    def gradients(self, G: np.ndarray) -> np.ndarray:
+        """(G, m, 3) ∂θ_g/∂x of each group's nodes from the rotated gradients G (T, 4, 3)."""
+        return np.einsum("gjan,gjai->gni", self.weights, G[self.tets])
 
 
 class StiffnessAssembler:
@@ -262,6 +332,18 @@ class StiffnessAssembler:
         shape = (len(tets), 4, 3, 4, 3)
         rows = np.broadcast_to(node_dofs[:, :, :, None, None], shape).ravel()
         cols = np.broadcast_to(node_dofs[:, None, None, :, :], shape).ravel()
+        n_element_entries = rows.size
+        groups = elasticity.groups
+        if groups is not None:  # each group's nodes couple in its λ term
+            m = groups.nodes.shape[1]
+            group_dofs = 3 * groups.nodes[:, :, None] + np.arange(3)  # (G, m, 3)
+            group_shape = (len(groups.nodes), m, 3, m, 3)
+            rows = np.concatenate(
+                [rows, np.broadcast_to(group_dofs[:, :, :, None, None], group_shape).ravel()]
+            )
+            cols = np.concatenate(
+                [cols, np.broadcast_to(group_dofs[:, None, None, :, :], group_shape).ravel()]
+            )
         local = np.empty(free.size, dtype=np.int64)
         local[free] = np.arange(free.sum())
         local[~free] = np.arange((~free).sum())
@@ -273,17 +355,19 @@ class StiffnessAssembler:
             local[rows], local[cols], free_rows & ~free[cols], self.n_fixed
         )
         self._split = self.K_ff.nnz
-        # Entries in fixed rows go to one dump slot past the end.
+        # Entries in fixed rows go to one dump slot past the end; the slot after it stays
+        # zero (the swap's image of a slot only a group's λ term fills).
         self._dump = self.K_ff.nnz + self.K_fc.nnz
         slots = np.full(rows.size, self._dump, dtype=np.int64)
         slots[ff[0]] = ff[1]
         slots[fc[0]] = fc[1] + self._split
-        self._slots = slots
+        self._slots = slots[:n_element_entries]
+        self._group_slots = slots[n_element_entries:]
         # Slot of (A, j, B, i) for each slot (A, i, B, j): fixed nodes are whole nodes, so
         # every 3×3 node block in the pattern is complete and the swap stays inside it.
-        swapped = np.transpose(slots.reshape(shape), (0, 1, 4, 3, 2)).ravel()
-        self._swap = np.full(self._dump + 1, self._dump, dtype=np.int64)
-        self._swap[slots] = swapped
+        swapped = np.transpose(self._slots.reshape(shape), (0, 1, 4, 3, 2)).ravel()
+        self._swap = np.full(self._dump + 2, self._dump + 1, dtype=np.int64)
+        self._swap[self._slots] = swapped
         rows_in_ff = np.repeat(np.arange(self.n_free), np.diff(self.K_ff.indptr))
         self.diagonal_slots = np.flatnonzero(rows_in_ff == self.K_ff.indices)
         isotropic = np.zeros(shape)
@@ -310,7 +394,7 @@ class StiffnessAssembler:
         return matrix, (entries, slot)
 
     def _scatter(self, slots: np.ndarray, values: np.ndarray) -> np.ndarray:
-        return np.bincount(slots, weights=values.ravel(), minlength=self._dump + 1)
+        return np.bincount(slots, weights=values.ravel(), minlength=self._dump + 2)
 
     def assemble(self, rotations: np.ndarray) -> tuple[sp.csr_array, sp.csr_array]:
         """Fill and return (K_ff, K_fc), N/m, for (T, 3, 3) element rotations.
@@ -319,7 +403,8 @@ class StiffnessAssembler:
         """
         e = self._elasticity
         G = np.matmul(e.gradients, np.transpose(rotations, (0, 2, 1)))  # (T, 4, 3)
-        if e.homogeneous:
+        groups = e.groups
+        if e.homogeneous and groups is None:
             outer = (G * e.volumes[:, None, None])[:, :, :, None, None] * G[:, None, None, :, :]
             summed = self._scatter(self._slots, outer)
             data = e.lame_lambda * summed
@@ -327,10 +412,19 @@ class StiffnessAssembler:
         else:
             # Per-element Lamé parameters: the λ and μ sums are scattered separately.
             weighted = G * e.volumes[:, None, None]
-            for_lambda = (weighted * e.lame_lambda[:, None, None])[:, :, :, None, None]
+            lam = np.array(np.broadcast_to(e.lame_lambda, (len(G),)))
+            mu = np.broadcast_to(e.lame_mu, (len(G),))
+            if groups is not None:  # grouped tets' λ terms are their groups'
+                lam[groups.tets] = 0.0
+            for_lambda = (weighted * lam[:, None, None])[:, :, :, None, None]
             data = self._scatter(self._slots, for_lambda * G[:, None, None, :, :])
-            for_mu = (weighted * e.lame_mu[:, None, None])[:, :, :, None, None]
+            for_mu = (weighted * mu[:, None, None])[:, :, :, None, None]
             data += self._scatter(self._slots, for_mu * G[:, None, None, :, :])[self._swap]
+            if groups is not None:
+                g = groups.gradients(G)  # (G, m, 3)
+                scaled = g * (groups.lame_lambda * groups.volumes)[:, None, None]
+                outer = scaled[:, :, :, None, None] * g[:, None, None, :, :]
+                data += self._scatter(self._group_slots, outer)
         data += self._constant
         self.K_ff.data = data[: self._split]
         self.K_fc.data = data[self._split : self._dump]

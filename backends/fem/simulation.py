@@ -156,6 +156,7 @@ class FEMSimulation:
         max_strain: a corotated strain (Frobenius norm) above this means the simulation
             exploded: :class:`SimulationDiverged` is raised.
         labels: (T,) index of each tet's material in a sequence ``material``.
+        volume_groups: (G, k) tets sharing one volumetric strain (:class:`Corotational`).
         max_rotation_drift: rad; :meth:`prepare_step` reuses the last factorization of A,
             and :meth:`linearize_step` the last A, while every element's rotation is
             within this angle of the one A was built with (0: rebuild and refactor every
@@ -174,6 +175,7 @@ class FEMSimulation:
         max_strain: float = 10.0,
         labels: np.ndarray | None = None,
         max_rotation_drift: float = 0.0,
+        volume_groups: np.ndarray | None = None,
     ) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt}")
@@ -186,7 +188,7 @@ class FEMSimulation:
         self.rayleigh = (float(rayleigh[0]), float(rayleigh[1]))
         self.gravity = np.array(gravity, dtype=float).reshape(3)
         self.max_strain = float(max_strain)
-        self.elasticity = Corotational(mesh, material, labels)
+        self.elasticity = Corotational(mesh, material, labels, volume_groups)
         self.masses = self.elasticity.lumped_masses()
         mask = np.zeros(mesh.n_nodes, dtype=bool)
         if fixed is not None:

@@ -16,10 +16,18 @@ def rotation(axis, angle):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-@pytest.fixture(scope="module")
-def beam():
+def cells_of(mesh: TetMesh) -> np.ndarray:
+    """(cells, 6) the tets of each hexahedron of a ``TetMesh.box`` (listed per diagonal
+    path, cell-minor)."""
+    return np.arange(mesh.n_tets).reshape(6, -1).T
+
+
+@pytest.fixture(scope="module", params=["per tet", "per cell"])
+def beam(request):
+    """A beam, its volumetric strain per tet or shared by each cell's six tets."""
     mesh = TetMesh.box(size=(0.3, 0.03, 0.03), cells=(10, 2, 2))
-    return mesh, Corotational(mesh, MATERIAL)
+    groups = cells_of(mesh) if request.param == "per cell" else None
+    return mesh, Corotational(mesh, MATERIAL, volume_groups=groups)
 
 
 def force_scale(mesh):
@@ -101,14 +109,16 @@ def test_assembled_stiffness_is_symmetric_and_the_rest_tangent(beam):
         assert np.abs(K @ mode.ravel()).max() < 1e-9 * abs(K).max() * np.abs(mode).max()
 
 
-def test_uniform_stretch_patch_test():
+@pytest.mark.parametrize("grouped", [False, True])
+def test_uniform_stretch_patch_test(grouped):
     """A homogeneous strain gives exact Hooke stress in every tet, zero interior forces.
 
     Linear tets reproduce any affine field exactly, so uniaxial stretch ε along x gives
-    σ_xx = E ε when the lateral contraction is −ν ε (free sides), everywhere.
+    σ_xx = E ε when the lateral contraction is −ν ε (free sides), everywhere — with a
+    shared volumetric strain too (every tet's is the same).
     """
     mesh = TetMesh.box(size=(1.0, 0.5, 0.5), cells=(4, 2, 2))
-    elasticity = Corotational(mesh, MATERIAL)
+    elasticity = Corotational(mesh, MATERIAL, volume_groups=cells_of(mesh) if grouped else None)
     eps = 1e-4
     stretch = np.diag([1 + eps, 1 - MATERIAL.poisson * eps, 1 - MATERIAL.poisson * eps])
     state = elasticity.evaluate(mesh.nodes @ stretch.T)
@@ -126,3 +136,32 @@ def test_uniform_stretch_patch_test():
 def test_lumped_masses_sum_to_body_mass(beam):
     _, elasticity = beam
     assert elasticity.lumped_masses().sum() == pytest.approx(1000.0 * 0.3 * 0.03 * 0.03, rel=1e-12)
+
+
+def test_single_tet_groups_are_plain_tets():
+    """A group of one tet is that tet: same forces, energy and stiffness to round-off."""
+    mesh = TetMesh.box(size=(0.3, 0.03, 0.03), cells=(6, 2, 2))
+    plain = Corotational(mesh, MATERIAL)
+    single = Corotational(mesh, MATERIAL, volume_groups=np.arange(mesh.n_tets)[:, None])
+    rng = np.random.default_rng(4)
+    x = (mesh.nodes + 3e-3 * rng.standard_normal(mesh.nodes.shape)) @ rotation((1, 1, 0), 0.4).T
+    a, b = plain.evaluate(x), single.evaluate(x)
+    np.testing.assert_allclose(b.forces, a.forces, atol=1e-12 * np.abs(a.forces).max())
+    assert b.energy == pytest.approx(a.energy, rel=1e-12)
+    free = np.ones(3 * mesh.n_nodes, dtype=bool)
+    Ka, _ = StiffnessAssembler(plain, free).assemble(a.rotations)
+    Kb, _ = StiffnessAssembler(single, free).assemble(b.rotations)
+    assert abs(Ka - Kb).max() < 1e-12 * abs(Ka).max()
+
+
+def test_bad_volume_groups_are_refused():
+    mesh = TetMesh.box(size=(0.3, 0.03, 0.03), cells=(2, 1, 1))
+    with pytest.raises(ValueError, match="more than one group"):
+        Corotational(mesh, MATERIAL, volume_groups=np.array([[0, 1], [1, 2]]))
+    with pytest.raises(ValueError, match="indices"):
+        Corotational(mesh, MATERIAL, volume_groups=np.array([[0, mesh.n_tets]]))
+    soft = Material(young=1e5, poisson=0.3, density=1000.0)
+    labels = np.zeros(mesh.n_tets, dtype=np.int64)
+    labels[1] = 1
+    with pytest.raises(ValueError, match="one λ"):
+        Corotational(mesh, (MATERIAL, soft), labels, volume_groups=np.array([[0, 1]]))
