@@ -62,8 +62,13 @@ def scripted_action(robot: str, shape: tuple[int, ...], k: int) -> np.ndarray:
 
 
 def measure(env_id: str, backend: str, dt: float, steps: int, repeats: int) -> float:
-    """Best-of-``repeats`` RTF (simulated time / wall time) over ``steps`` env steps."""
-    env = gym.make(env_id, backend=backend, dt=dt).unwrapped
+    """Best-of-``repeats`` RTF (simulated time / wall time) over ``steps`` env steps; NaN
+    where the backend refuses this dt (beyond its stability limit)."""
+    try:
+        env = gym.make(env_id, backend=backend, dt=dt).unwrapped
+    except ValueError as err:
+        print(f"<!-- {env_id} {backend} dt = {dt}: {err} -->")
+        return float("nan")
     robot = env.task.robot
     best = 0.0
     for _ in range(repeats):

@@ -22,7 +22,7 @@ FAST_KWARGS = {
     "fem": {"dt": 0.03, "backend_options": {"resolution": 1}},
     # 0.75 (2 680 nodes): at 0.5 one element spans a chamber's height, and 3 of 6 random
     # 5-step episodes ended diverged ("a node started below the floor"); none at 0.75.
-    "Multigait-FEM-v0": {"dt": 0.03, "backend_options": {"resolution": 0.75}},
+    "Multigait-FEM-v0": {"dt": 0.02, "backend_options": {"resolution": 0.75}},
 }
 
 

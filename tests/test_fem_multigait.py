@@ -8,7 +8,7 @@ from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
 from softproxy_bench.tasks.multigait import GAIT, WalkForward
 
 RESOLUTION = 0.5  # 1 040 nodes: the physics asserted here does not need the fine mesh
-DT = 0.03
+DT = 0.02
 
 
 def robot(friction: float = 0.7) -> tuple[WalkForward, PneumaticRobot]:
@@ -107,8 +107,8 @@ def test_stiff_bottom_layer_turns_inflation_into_a_downward_curl():
     """Weightless and clear of the floor, the front-left cavity inflated alone to
     1.5e-6 m³ (default mesh, dt = 0.01 s, 0.6 s) curls its leg down; with the bottom
     layer as soft as the body the same inflation bends it up instead (the roof then
-    stretches less than the floor it balloons). Measured in the body's frame: −16.5 and
-    +33 1/m; the volume growth within 0.1 % of the range."""
+    stretches less than the floor it balloons). Measured in the body's frame: −23.7 and
+    +32.3 1/m; the volume growth within 0.25 % of the command."""
     from dataclasses import replace
 
     from softproxy_bench.design import Floor, Scene
@@ -134,7 +134,7 @@ WALK_RESOLUTION = 0.75  # 2 680 nodes: at 0.5 one element spans a chamber's heig
 
 def forward_after_a_cycle(sequence, friction: float = 0.7) -> float:
     """The mass centre's x after one cycle of ``sequence`` from rest, m (the task's
-    forward distance; dt = 0.03 s)."""
+    forward distance; dt = 0.02 s)."""
     task = WalkForward(friction=friction)
     sim = PneumaticRobot(task.design, task.scene, dt=DT, resolution=WALK_RESOLUTION)
     start = sim.mass_centre()[0]
@@ -144,11 +144,17 @@ def forward_after_a_cycle(sequence, friction: float = 0.7) -> float:
     return float(sim.mass_centre()[0] - start)
 
 
+def test_a_step_beyond_the_stability_limit_is_refused():
+    task = WalkForward()
+    with pytest.raises(ValueError, match=r"dt must be in \(0, 0.02\] s"):
+        PneumaticRobot(task.design, task.scene, dt=0.03, resolution=RESOLUTION)
+
+
 def test_gait_walks_forward_by_friction():
     """One cycle of ROBOTS.md's gait moves the body forward (+x); the same switches in
     reverse order do not (they move it backward); without friction the gait makes no
     net progress (< 10 %: the mass centre moves only by the floor's friction). Measured
-    at this setting: +0.211 and −0.251 mm, μ = 0 −2e-7 mm (at the default mesh and
+    at this setting: +1.21 and −1.01 mm, μ = 0 −6e-7 mm (at the default mesh and
     dt = 0.01 s: see benchmarks/multigait_walk.py)."""
     forward = forward_after_a_cycle(GAIT)
     assert forward > 0.1e-3, forward

@@ -181,6 +181,11 @@ class FloorContact:
         factored = self._C.data.copy() if self._factored else None
         return self._normal.copy(), self._last_dv.copy(), factored
 
+    def restore_lagged(self, normal: np.ndarray, last_dv: np.ndarray) -> None:
+        """Put back the lagged normal impulses and last Δv a solve started from (to solve
+        the same step again with more candidates); the factorization is kept."""
+        self._normal, self._last_dv = normal, last_dv
+
     def set_warm_state(self, state) -> None:
         normal, last_dv, factored = state
         self._normal = np.array(normal, dtype=float)

@@ -3,6 +3,10 @@
 The body is a :class:`~softproxy_bench.design.SlabBody` meshed by :func:`.slab.slab_mesh`:
 the design's material above the bottom layer, ``body.bottom_material`` in it (one
 material per tet), the density scaled so that the mesh carries the design's mass. The
+bottom layer's prisms each share one volumetric strain (``volume_groups`` of
+:class:`~.elasticity.Corotational`): its ν = 0.49 locks linear tets, which made the walk
+mesh-dependent (one gait cycle, res 1 against twice the in-plane mesh: 37 % apart, 6 %
+with the shared strain). The
 design's cavities are closed holes inside the mesh. The robot is free-floating (no node is
 clamped; the step matrix is SPD thanks to the mass) and rests on the scene's floor.
 
@@ -44,6 +48,13 @@ from .slab import slab_mesh
 
 __all__ = ["PneumaticRobot"]
 
+# s. The linearly implicit step holds the cavity pressures' geometry at the step's start:
+# with the bottom layer unlocked (its shared volumetric strain) the gait ran stably at
+# dt = 0.02 s and blew up (|v| > 1 m/s within an env step) at 0.03 s, at resolutions 0.75
+# and 1.
+MAX_DT = 0.02
+MAX_CANDIDATE_ROUNDS = 4  # solves per step while nodes outside the candidates end near the floor
+
 
 class PneumaticRobot:
     """A slab body with pneumatic cavities on a floor (see the module docstring).
@@ -51,7 +62,7 @@ class PneumaticRobot:
     Args:
         design: a floating design with a :class:`SlabBody` and cavities.
         scene: must have a floor; objects are not supported.
-        dt: time step, s.
+        dt: time step, s, at most ``MAX_DT`` (0.02 s: the step's stability limit).
         resolution: mesh refinement of :func:`.slab.slab_mesh` (spacings 4 mm in plane
             and 2 mm through the thickness at 1, divided by the resolution): 3 070 nodes
             at 1, 1 040 at 0.5 (the chambers' walls are always resolved).
@@ -94,6 +105,11 @@ class PneumaticRobot:
                 f"design {design.name!r}: PneumaticRobot builds a floating SlabBody, got "
                 f"{type(design.body).__name__} (floating={design.floating})"
             )
+        if not 0 < dt <= MAX_DT + 1e-12:
+            raise ValueError(
+                f"dt must be in (0, {MAX_DT}] s for the pneumatic FEM (its stability limit), "
+                f"got {dt}"
+            )
         if scene.floor is None:
             raise ValueError("PneumaticRobot needs a floor in the scene")
         if scene.objects:
@@ -122,10 +138,14 @@ class PneumaticRobot:
         mass = sum(m.density * volumes[labels == i].sum() for i, m in enumerate(materials))
         scale = design.mass / mass
         materials = tuple(Material(m.young, m.poisson, m.density * scale) for m in materials)
+        # The bottom layer (ν = 0.49) would lock on linear tets: its prisms each share one
+        # volumetric strain (elasticity's module docstring).
+        bottom_prisms = slab.prisms[slab.bottom[slab.prisms[:, 0]]]
         self.fem = FEMSimulation(
             self.mesh,
             materials,
             labels=labels,
+            volume_groups=bottom_prisms if len(bottom_prisms) else None,
             gravity=scene.gravity,
             dt=dt,
             rayleigh=rayleigh,
@@ -217,7 +237,24 @@ class PneumaticRobot:
             errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(predicted))
         gaps = self.contact.gaps(predicted[self._contact_nodes])
         candidates = self._contact_nodes[gaps < self.margin]
-        result = self.contact.solve(A, b, x, v, h, candidates, gradients, np.array(errors))
+        lagged = self.contact.warm_state()[:2]
+        for _ in range(MAX_CANDIDATE_ROUNDS):
+            result = self.contact.solve(A, b, x, v, h, candidates, gradients, np.array(errors))
+            # A node predicted clear of the floor may still end the step near or under it
+            # (a fast leg at dt = 0.03 s): take every node that ends within the margin in
+            # and solve the step again from the same lagged state.
+            end = x + h * (v + result.velocity_change)
+            near = self._contact_nodes[self.contact.gaps(end[self._contact_nodes]) < self.margin]
+            missed = np.setdiff1d(near, candidates)
+            if not len(missed):
+                break
+            candidates = np.union1d(candidates, missed)
+            self.contact.restore_lagged(*lagged)
+        else:
+            raise ContactNotConverged(
+                f"floor contact: nodes still ending under the margin after "
+                f"{MAX_CANDIDATE_ROUNDS} rounds of candidates"
+            )
         self.last_solve = result
         self.pressures = result.pressures.copy()
         self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))

@@ -43,12 +43,14 @@ class SlabMesh:
         cavity_faces: per cavity (design order), (F, 3) node indices of its surface
             triangles, oriented out of the solid (into the cavity).
         spacing: (in-plane, vertical) target element sizes used, m.
+        prisms: (P, 3) the tets of each extruded prism (the solid's tets, in threes).
     """
 
     mesh: TetMesh
     bottom: np.ndarray
     cavity_faces: tuple[np.ndarray, ...]
     spacing: tuple[float, float]
+    prisms: np.ndarray
 
 
 def _breaks(edges: Sequence[float], spacing: float) -> np.ndarray:
@@ -290,4 +292,6 @@ def slab_mesh(
         np.concatenate([f for f, o in zip(cavity_faces, owner, strict=True) if o == c])
         for c in range(max(owner, default=-1) + 1)
     ]
-    return SlabMesh(mesh, bottom, tuple(grouped), (h, hz))
+    # A prism's three tets share its label, so the solid keeps whole prisms, in order.
+    prisms = np.arange(mesh.n_tets).reshape(-1, 3)
+    return SlabMesh(mesh, bottom, tuple(grouped), (h, hz), prisms)

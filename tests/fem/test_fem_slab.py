@@ -95,8 +95,8 @@ def test_resting_multigait_carries_its_weight_on_the_floor():
     floor, the normal impulses carry the weight, the state points stay 0.72 mm above."""
     from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
 
-    sim = PneumaticRobot(DESIGN, multigait_scene(), dt=0.03, resolution=1)
-    sim.step(10)
+    sim = PneumaticRobot(DESIGN, multigait_scene(), dt=0.02, resolution=1)
+    sim.step(15)
     assert sim.fem.positions[:, 2].min() > -sim.contact.dhat
     weight = DESIGN.mass * 9.81
     assert sim.last_solve.impulses[:, 2].sum() / sim.dt == pytest.approx(weight, rel=1e-3)
