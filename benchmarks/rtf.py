@@ -14,6 +14,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import math
 import time
 
 import gymnasium as gym
@@ -105,7 +106,9 @@ def main() -> None:
             rtf = [measure(env_id, backend, dt, steps, repeats) for dt in DTS]
             paper = " / ".join(str(v) for v in PAPER.get(env_id, ())) or "—"
             print(
-                f"| {env_id} | {backend} | " + " | ".join(f"{r:.3g}" for r in rtf) + f" | {paper} |"
+                f"| {env_id} | {backend} | "
+                + " | ".join("refused" if math.isnan(r) else f"{r:.3g}" for r in rtf)
+                + f" | {paper} |"
             )
 
 
