@@ -147,11 +147,11 @@ def forward_after_a_cycle(sequence, friction: float = 0.7) -> float:
 def test_nodes_the_prediction_misses_are_kept_above_the_floor():
     """With a contact margin of 1 nm the predicted positions name no candidate for a body
     let go 0.5 mm above the floor, yet the first step drops it 3.9 mm: the nodes ending
-    near the floor join the candidates and the step is solved again, so no node passes
+    under the floor join the candidates and the step is solved again, so no node passes
     below the barrier's gap (it would end the next step as "started below the floor")."""
     task = WalkForward()
     sim = PneumaticRobot(task.design, task.scene, dt=DT, resolution=RESOLUTION, contact_margin=1e-9)
-    sim.fem.set_state(positions=sim.fem.positions + [0.0, 0.0, 0.5e-3])
+    sim.fem.set_state(positions=sim.fem.positions + np.array([0.0, 0.0, 0.5e-3]))
     sim.step(5)
     assert sim.fem.positions[:, 2].min() > -sim.contact.dhat
     assert sim.last_solve.active.any()

@@ -181,10 +181,11 @@ class FloorContact:
         factored = self._C.data.copy() if self._factored else None
         return self._normal.copy(), self._last_dv.copy(), factored
 
-    def restore_lagged(self, normal: np.ndarray, last_dv: np.ndarray) -> None:
-        """Put back the lagged normal impulses and last Δv a solve started from (to solve
-        the same step again with more candidates); the factorization is kept."""
-        self._normal, self._last_dv = normal, last_dv
+    def restore_lagged(self, normal: np.ndarray, start: np.ndarray) -> None:
+        """Put back the lagged normal impulses a solve started from and set the Δv (3N,)
+        the next one starts from: to solve the same step again with more candidates. The
+        factorization is kept."""
+        self._normal, self._last_dv = normal, np.asarray(start, dtype=float).copy()
 
     def set_warm_state(self, state) -> None:
         normal, last_dv, factored = state

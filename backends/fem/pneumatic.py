@@ -237,22 +237,22 @@ class PneumaticRobot:
             errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(predicted))
         gaps = self.contact.gaps(predicted[self._contact_nodes])
         candidates = self._contact_nodes[gaps < self.margin]
-        lagged = self.contact.warm_state()[:2]
+        lagged_normal = self.contact.warm_state()[0]
         for _ in range(MAX_CANDIDATE_ROUNDS):
             result = self.contact.solve(A, b, x, v, h, candidates, gradients, np.array(errors))
-            # A node predicted clear of the floor may still end the step near or under it
-            # (a fast leg at dt = 0.03 s): take every node that ends within the margin in
-            # and solve the step again from the same lagged state.
+            # A node predicted clear of the floor may still end the step under it, where
+            # the barrier would have pushed it (a fast leg): take those in and solve the
+            # step again, from the same lagged normals and this solve's Δv.
             end = x + h * (v + result.velocity_change)
-            near = self._contact_nodes[self.contact.gaps(end[self._contact_nodes]) < self.margin]
-            missed = np.setdiff1d(near, candidates)
+            under = self._contact_nodes[self.contact.gaps(end[self._contact_nodes]) < 0.0]
+            missed = np.setdiff1d(under, candidates)
             if not len(missed):
                 break
             candidates = np.union1d(candidates, missed)
-            self.contact.restore_lagged(*lagged)
+            self.contact.restore_lagged(lagged_normal, result.velocity_change.ravel())
         else:
             raise ContactNotConverged(
-                f"floor contact: nodes still ending under the margin after "
+                f"floor contact: nodes still ending under the floor after "
                 f"{MAX_CANDIDATE_ROUNDS} rounds of candidates"
             )
         self.last_solve = result
