@@ -170,27 +170,28 @@ class FloorContact:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the lagged normal impulses, the last step's Δv and its factorization."""
+        """Forget the lagged normal impulses, the next start and the factorization."""
         self._normal = np.zeros(self.n_nodes)
-        self._last_dv = np.zeros(3 * self.n_nodes)
+        self._start = np.zeros(3 * self.n_nodes)
         self._factored = False
 
     def warm_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """What the next step starts from: lagged normal impulses, last Δv, and the values
-        of the matrix last factorized (None if none), for a copy to continue identically."""
+        """What the next step starts from: lagged normal impulses, the Δv its Newton starts
+        at, and the values of the matrix last factorized (None if none), for a copy to
+        continue identically."""
         factored = self._C.data.copy() if self._factored else None
-        return self._normal.copy(), self._last_dv.copy(), factored
+        return self._normal.copy(), self._start.copy(), factored
 
     def restore_lagged(self, normal: np.ndarray, start: np.ndarray) -> None:
         """Put back the lagged normal impulses a solve started from and set the Δv (3N,)
         the next one starts from: to solve the same step again with more candidates. The
         factorization is kept."""
-        self._normal, self._last_dv = normal, np.asarray(start, dtype=float).copy()
+        self._normal, self._start = normal, np.asarray(start, dtype=float).copy()
 
     def set_warm_state(self, state) -> None:
-        normal, last_dv, factored = state
+        normal, start, factored = state
         self._normal = np.array(normal, dtype=float)
-        self._last_dv = np.array(last_dv, dtype=float)
+        self._start = np.array(start, dtype=float)
         self._factored = factored is not None
         if self._factored:  # the same values factor to the same factorization
             self._C.data[:] = factored
@@ -235,10 +236,11 @@ class FloorContact:
         for i, (nodes, grad) in enumerate(gradients):
             G[i, (3 * nodes[:, None] + np.arange(3)).ravel()] = grad.ravel()
         errors = np.zeros(k) if volume_errors is None else np.asarray(volume_errors, float)
-        # Start from the last step's Δv (motion is smooth: fewer Newton steps), where every
-        # candidate stays above the floor: a node it would take below keeps half its
-        # current height instead.
-        dv = self._last_dv.copy()
+        # Start from Δv = 0, the body coasting (the last step's Δv took more Newton steps:
+        # a gait cycle at resolution 1 cost 52.0 s against 47.7 s), or from the given
+        # start of a repeated solve, where every candidate stays above the floor: a node
+        # it would take below keeps half its current height instead.
+        dv = self._start.copy()
         start = positions[c, 2] - self.height + self.dhat
         if (start <= 0).any():
             raise ContactNotConverged("floor contact: a node started below the floor")
@@ -356,5 +358,5 @@ class FloorContact:
         active = lam_n > 0
         self._normal = np.zeros(self.n_nodes)
         self._normal[c] = lam_n
-        self._last_dv = dv.copy()
+        self._start = np.zeros(n3)
         return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations)
