@@ -46,7 +46,7 @@ def runs():
 def test_chord_steps_keep_the_answer_and_save_factorizations(runs):
     """Chord steps only finish what Newton converges to: each step still ends within the
     solver's tolerance (1e-9 m per step, 60 steps), with fewer factorizations (measured:
-    2e-10 m apart, 252 factorizations against 345)."""
+    8e-10 m apart, 209 factorizations against 304)."""
     newton, newton_factorizations = runs["newton"]
     chord, chord_factorizations = runs["chord"]
     assert np.abs(chord - newton).max() < 60 * 1e-9
