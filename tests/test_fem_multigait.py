@@ -7,7 +7,7 @@ import pytest
 from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
 from softproxy_bench.tasks.multigait import GAIT, WalkForward
 
-RESOLUTION = 0.5  # 1 040 nodes: the physics asserted here does not need the fine mesh
+RESOLUTION = 0.5  # 1 872 nodes: the physics asserted here does not need the fine mesh
 DT = 0.02
 
 

@@ -26,8 +26,10 @@ E(Δv) = ½ Δvᵀ A Δv − bᵀ Δv + κ Σ b(d) + Σ μ λ_z D(‖v_t‖) (D'
 Newton's method with its exact Hessian (A plus a diagonal normal term and a 2 × 2 positive
 semidefinite friction block per candidate, which keeps A's sparsity pattern, so every
 factorization reuses PARDISO's symbolic analysis) and a backtracking line search on E that
-never lets a node reach the floor. One Newton iteration is one factorization; the step
-stops when Newton's step moves no DOF by more than ``xtol`` (m, over the step h). More than
+never lets a node reach the floor. One Newton iteration is one factorization; near the
+solution, chord steps (back-substitutions on the factorization already made, this step's or
+the last one's) replace Newton's confirming iterations while they contract. The step stops
+when its last step moves no DOF by more than ``xtol`` (m, over the step h). More than
 ``max_iter`` factorizations raise :class:`ContactNotConverged`. No penalty stiffness sets
 the answer: its tolerances are ``dhat`` (m) and ``eps_v`` (m/s).
 
@@ -182,6 +184,10 @@ class FloorContact:
         factored = self._C.data.copy() if self._factored else None
         return self._normal.copy(), self._start.copy(), factored
 
+    def lagged_normals(self) -> np.ndarray:
+        """(N,) the last step's normal impulses, N·s, that bound this step's friction."""
+        return self._normal.copy()
+
     def restore_lagged(self, normal: np.ndarray, start: np.ndarray) -> None:
         """Put back the lagged normal impulses a solve started from and set the Δv (3N,)
         the next one starts from: to solve the same step again with more candidates. The
@@ -281,21 +287,18 @@ class FloorContact:
 
         pressures = np.zeros(k)
         # Chord steps: near the solution the Hessian barely changes, so the factorization
-        # already made (this step's last, or the last step's) may finish the step with
-        # back-substitutions alone. A chord step is taken only while it stays below
-        # ``chord_tol`` and at most half the step before it (Newton's or a chord's): a
-        # contraction, so they converge to the step's solution (E's round-off hides their
-        # descent at these sizes); the first that does not falls back to a new
-        # factorization. In
-        # Newton's quadratic end this replaces the factorization spent on confirming a step
-        # far below the tolerance.
-        # The last step's factorization is of a nearby matrix (the contact terms a step
-        # apart, and A's change over one step).
+        # already made (this step's last, or the last step's: the contact terms a step
+        # apart, and A's change over one step) may finish the step with back-substitutions
+        # alone. A chord step is taken only while it stays below ``chord_tol`` and at most
+        # half the step before it (Newton's or a chord's): a contraction, so they converge
+        # to the step's solution (E's round-off hides their descent at these sizes); the
+        # first that does not falls back to a new factorization. In Newton's quadratic end
+        # this replaces the factorization spent on confirming a step far below ``xtol``.
         chord = self._factored and self.max_chord > 0
         if chord and k:
             Y = self.solver.solve(G.T)
             S = h * h * (G @ Y)
-        last = self.chord_tol / 0.5
+        last = 2.0 * self.chord_tol  # the size of "the step before": the first may be chord_tol
         iterations = 0
         while True:
             d, rhs, b2, hessian = gradient_terms(dv)

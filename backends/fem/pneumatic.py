@@ -5,10 +5,10 @@ the design's material above the bottom layer, ``body.bottom_material`` in it (on
 material per tet), the density scaled so that the mesh carries the design's mass. The
 bottom layer's prisms each share one volumetric strain (``volume_groups`` of
 :class:`~.elasticity.Corotational`): its ν = 0.49 locks linear tets, which made the walk
-mesh-dependent (one gait cycle, res 1 against twice the in-plane mesh: 37 % apart, 6 %
-with the shared strain). The
-design's cavities are closed holes inside the mesh. The robot is free-floating (no node is
-clamped; the step matrix is SPD thanks to the mass) and rests on the scene's floor.
+mesh-dependent (one gait cycle, resolution 1 against 2: 74 % apart with per-tet strains,
+6.6 % with shared ones). The design's cavities are closed holes inside the mesh. The
+robot is free-floating (no node is clamped; the step matrix is SPD thanks to the mass) and
+rests on the scene's floor.
 
 Command layout: the target volume growth ΔV of each cavity, m³, in ``design.cavities``
 order, clipped to [0, volume_max] and ramped toward at the cavities' rate limits (m³/s).
@@ -53,7 +53,7 @@ __all__ = ["PneumaticRobot"]
 # dt = 0.02 s and blew up (|v| > 1 m/s within an env step) at 0.03 s, at resolutions 0.75
 # and 1.
 MAX_DT = 0.02
-MAX_CANDIDATE_ROUNDS = 4  # solves per step while nodes outside the candidates end near the floor
+MAX_CANDIDATE_ROUNDS = 4  # solves per step while nodes outside the candidates end under the floor
 
 
 class PneumaticRobot:
@@ -64,8 +64,8 @@ class PneumaticRobot:
         scene: must have a floor; objects are not supported.
         dt: time step, s, at most ``MAX_DT`` (0.02 s: the step's stability limit).
         resolution: mesh refinement of :func:`.slab.slab_mesh` (spacings 4 mm in plane
-            and 2 mm through the thickness at 1, divided by the resolution): 3 070 nodes
-            at 1, 1 040 at 0.5 (the chambers' walls are always resolved).
+            and 2 mm through the thickness at 1, divided by the resolution): 3 816 nodes
+            at 1, 2 680 at 0.75 (the chambers' walls are always resolved).
         solver: linear solver name, None for the default.
         rayleigh: (α 1/s, β s) Rayleigh damping.
         contact_margin: floor distance at x + h v below which a boundary node is a
@@ -237,7 +237,7 @@ class PneumaticRobot:
             errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(predicted))
         gaps = self.contact.gaps(predicted[self._contact_nodes])
         candidates = self._contact_nodes[gaps < self.margin]
-        lagged_normal = self.contact.warm_state()[0]
+        lagged_normal = self.contact.lagged_normals()
         for _ in range(MAX_CANDIDATE_ROUNDS):
             result = self.contact.solve(A, b, x, v, h, candidates, gradients, np.array(errors))
             # A node predicted clear of the floor may still end the step under it, where
