@@ -9,8 +9,9 @@ tangents x, y. With q = x + h v the predicted end-of-step position:
   each candidate node adds κ b(d) to the step's energy, b(d) = −(d − d̂)² ln(d/d̂) for
   0 < d < d̂ (zero beyond), d its end-of-step height above the floor lowered by d̂ — so a
   node never crosses the floor and touches it within d̂ below its nominal height. κ (N/m)
-  is set once, as stiff as the body there: h²κ b''(d̂/2) = the mean diagonal of A on the
-  candidates' normal DOFs; the contact point moves by less than d̂ whatever κ.
+  is set once, a fraction ``barrier_stiffness`` of the body's stiffness there:
+  h²κ b''(d̂/2) = that fraction of the mean diagonal of A on the candidates' normal DOFs;
+  the contact point moves by less than d̂ whatever κ.
 - **Coulomb friction, smoothed at a stated velocity tolerance** ``eps_v`` (m/s), as in IPC
   (Li et al. 2020): the tangential impulse is λ_t = −μ λ_z f(‖v_t‖) v_t/‖v_t‖ with
   f(s) = 2s/ε − s²/ε² below ε and 1 above, v_t the end-of-step tangential velocity. Above
@@ -123,6 +124,10 @@ class FloorContact:
         dhat: the barrier's gap, m.
         xtol: Newton stops when its step moves no DOF by more than this over h, m.
         max_iter: cap on factorizations per step.
+        barrier_stiffness: κ as a fraction of the body's stiffness (module docstring). At
+            0.1 rather than 1 the Newton steps are cut less while legs land and lift (a
+            gait cycle at resolution 1: 2.2 instead of 2.8 factorizations per step, the
+            walk 0.04 % apart); nodes then rest up to 0.7 µm deep in the 10 µm gap.
         chord_tol: after a full Newton step that moved no DOF by more than this over h (m),
             steps of at most this size may reuse its factorization (chord steps).
         max_chord: cap on chord steps in a row; 0 turns them off (pure Newton).
@@ -140,6 +145,7 @@ class FloorContact:
         dhat: float = 1e-5,
         xtol: float = 1e-9,
         max_iter: int = 60,
+        barrier_stiffness: float = 0.1,
         chord_tol: float = 1e-6,
         max_chord: int = 3,
     ) -> None:
@@ -153,10 +159,13 @@ class FloorContact:
             raise ValueError(f"dhat must be > 0 m, got {dhat}")
         self.dhat, self.xtol, self.max_iter = float(dhat), float(xtol), max_iter
         self.chord_tol, self.max_chord = float(chord_tol), int(max_chord)
-        # κ (N/m): h²κ b''(d̂/2) = the mean diagonal of A on the normal DOFs.
+        if not barrier_stiffness > 0:
+            raise ValueError(f"barrier_stiffness must be > 0, got {barrier_stiffness}")
+        # κ (N/m): h²κ b''(d̂/2) = barrier_stiffness × the mean diagonal of A on the normal
+        # DOFs.
         normal_diagonal = float(np.mean(matrix.diagonal()[2::3]))
         b2 = _barrier(np.array([self.dhat / 2]), self.dhat)[2][0]
-        self.kappa = normal_diagonal / (dt * dt * b2)
+        self.kappa = barrier_stiffness * normal_diagonal / (dt * dt * b2)
         self._rows = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
         self._cols = matrix.indices.astype(np.int64)
         self._C = sp.csr_array((matrix.data.copy(), matrix.indices, matrix.indptr), matrix.shape)
