@@ -118,6 +118,15 @@ def test_unstable_model_is_reported_as_diverged():
         sim.step(100)
 
 
+def test_a_state_mujoco_resets_is_reported_as_diverged():
+    """MuJoCo resets a huge velocity to rest with only a warning: the run must not go on
+    from rest as if nothing happened."""
+    sim = MujocoProxy(trunk_design(), trunk_scene(), dt=0.01)
+    sim.data.qvel[3] = 1e12  # beyond mjMAXVAL
+    with pytest.raises(SimulationDiverged, match="reset its state"):
+        sim.step(3)
+
+
 def test_env_truncates_on_divergence():
     env = gym.make("Trunk-Proxy-v0", dt=0.03)
     unwrapped = env.unwrapped

@@ -43,7 +43,12 @@ MAX_POSITION = 10.0  # m: a state point farther than this from the origin has di
 # change: the pushed cube's path then came up to 0.4 mm from the converged one (1e-13)
 # over 15 s, at 1e-10 within 41 nm (benchmarks/mujoco_solver.py).
 SOLVER_TOLERANCE = 1e-10
-_BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+# MuJoCo's own checks of a step's state: each resets the data and only counts a warning.
+_BAD_STATE = [
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+]
 
 
 def _quat_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -433,10 +438,12 @@ class MujocoProxy(SkinnedProxy):
 
     def _check(self) -> None:
         data = self.data
-        # MuJoCo resets the state itself on a bad acceleration and only counts a warning.
-        if data.warning.number[_BAD_QACC] > 0:
+        # MuJoCo resets the state itself on a bad position, velocity or acceleration (the
+        # run would go on from rest) and only counts a warning.
+        if data.warning.number[_BAD_STATE].any():
             raise SimulationDiverged(
-                f"MuJoCo reported a non-finite or huge acceleration at t = {self.time:.3f} s"
+                f"MuJoCo reported a non-finite or huge position, velocity or acceleration "
+                f"and reset its state, at t = {self.time:.3f} s"
             )
         # Array methods rather than np.all/np.max: half the cost.
         if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
