@@ -17,11 +17,11 @@ def env_cases() -> list[tuple[str, str]]:
 
 
 # The contract tests do not depend on resolution: FEM envs run on a coarse mesh at the
-# largest benchmarked dt so the registry-wide suite stays fast (by ID, else by fidelity).
+# largest dt they take so the registry-wide suite stays fast (by ID, else by fidelity).
 FAST_KWARGS = {
     "fem": {"dt": 0.03, "backend_options": {"resolution": 1}},
-    # 0.75 (2 680 nodes): at 0.5 one element spans a chamber's height, and 3 of 6 random
-    # 5-step episodes ended diverged ("a node started below the floor"); none at 0.75.
+    # 0.75 (2 680 nodes): at 0.5 one element spans a chamber's height. The pneumatic FEM
+    # takes dt up to 0.02 s (its stability limit).
     "Multigait-FEM-v0": {"dt": 0.02, "backend_options": {"resolution": 0.75}},
 }
 
