@@ -167,7 +167,7 @@ class SkinnedProxy(abc.ABC):
     points and skinned surface from the skeleton frames.
 
     A backend calls :meth:`_init_skeleton` once, implements :meth:`_read_frames` (and
-    :meth:`_read_positions` where positions alone are cheaper to read), calls
+    :meth:`_read_state_frames` where the state points' frames alone are cheaper to read), calls
     :meth:`_frames_changed` whenever its state changes (frames and state points are
     computed once per state, however many accessors ask) and takes each step's commands
     from :meth:`_ramp`.
@@ -212,14 +212,10 @@ class SkinnedProxy(abc.ABC):
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """The engine's current frame positions (F, 3) m and rotations (F, 3, 3)."""
 
-    def _read_positions(self) -> np.ndarray:
-        """The engine's current frame positions (F, 3) m: all the state points need."""
-        return self.frames()[0]
-
     def _read_state_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """The current positions (N, 3) m of the two frames j and k that each state point
         interpolates; a backend may read them from the engine without the other frames."""
-        positions = self._read_positions()
+        positions = self.frames()[0]
         return positions[self._state_j], positions[self._state_k]
 
     def _frames_changed(self) -> None:

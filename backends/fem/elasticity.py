@@ -9,11 +9,11 @@ approximation, which drops the derivative of R.
 
 Nearly incompressible layers lock on linear tets: every tet's own volume constraint leaves
 a thin layer too few modes to bend (with the Multigait's bottom layer, ν = 0.49, the body
-walked 37 % less at twice the in-plane mesh). ``volume_groups`` relaxes it as a B-bar
-does: the tets of a group (a prism's three) share one volumetric strain
-θ = Σ Vₑ tr(εₑ) / Σ Vₑ in the λ term, the deviatoric μ term stays per tet (no zero-energy
-mode). Energy ½ λ V_g θ²; each tet's λ
-stress uses θ for its own trace, which is exactly that energy's gradient.
+walked 37 % less over five gait steps at twice the in-plane mesh). ``volume_groups``
+relaxes it as a B-bar does: the tets of a group (a prism's three) share one volumetric
+strain θ = Σ Vₑ tr(εₑ) / Σ Vₑ in the λ term, the deviatoric μ term stays per tet (no
+zero-energy mode). Energy ½ λ V_g θ²; each tet's λ stress uses θ for its own trace, which
+is exactly that energy's gradient.
 
 Nothing here loops over elements or nodes in Python. Units: m, N, Pa, kg.
 """
@@ -375,6 +375,10 @@ class StiffnessAssembler:
         mu = elasticity.lame_mu if elasticity.homogeneous else elasticity.lame_mu[:, None, None]
         isotropic[:, :, diagonal, :, diagonal] = mu * elasticity._gram[None]
         self._constant = self._scatter(self._slots, isotropic)
+        # Each tet's own λ term: zero where its group's term replaces it.
+        self._element_lambda = np.array(np.broadcast_to(elasticity.lame_lambda, (len(tets),)))
+        if groups is not None:
+            self._element_lambda[groups.tets] = 0.0
 
     def _pattern(
         self, rows: np.ndarray, cols: np.ndarray, mask: np.ndarray, n_cols: int
@@ -412,11 +416,8 @@ class StiffnessAssembler:
         else:
             # Per-element Lamé parameters: the λ and μ sums are scattered separately.
             weighted = G * e.volumes[:, None, None]
-            lam = np.array(np.broadcast_to(e.lame_lambda, (len(G),)))
             mu = np.broadcast_to(e.lame_mu, (len(G),))
-            if groups is not None:  # grouped tets' λ terms are their groups'
-                lam[groups.tets] = 0.0
-            for_lambda = (weighted * lam[:, None, None])[:, :, :, None, None]
+            for_lambda = (weighted * self._element_lambda[:, None, None])[:, :, :, None, None]
             data = self._scatter(self._slots, for_lambda * G[:, None, None, :, :])
             for_mu = (weighted * mu[:, None, None])[:, :, :, None, None]
             data += self._scatter(self._slots, for_mu * G[:, None, None, :, :])[self._swap]
