@@ -126,7 +126,7 @@ class FloorContact:
         max_iter: cap on factorizations per step.
         barrier_stiffness: κ as a fraction of the body's stiffness (module docstring). At
             0.1 rather than 1 the Newton steps are cut less while legs land and lift (a
-            gait cycle at resolution 1: 2.2 instead of 2.8 factorizations per step, the
+            gait cycle at resolution 1: 2.23 instead of 2.66 factorizations per step, the
             walk 0.04 % apart); nodes then rest up to 0.7 µm deep in the 10 µm gap.
         chord_tol: after a full Newton step that moved no DOF by more than this over h (m),
             steps of at most this size may reuse its factorization (chord steps).
