@@ -277,11 +277,19 @@ class FloorContact:
         C = self._C
         Y = S = None  # A⁻¹Gᵀ and h² G A⁻¹ Gᵀ of the current factorization (the Schur part)
 
-        def newton_step(rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """The step δ and the pressures with the current factorization."""
-            delta = self.solver.solve(rhs)
+        def newton_step(rhs: np.ndarray, fresh: bool = False) -> tuple[np.ndarray, np.ndarray]:
+            """The step δ and the pressures with the current factorization; ``fresh``: its
+            Schur part is still to be made (one solve with Gᵀ's columns beside ``rhs``:
+            cheaper than two, 3.9 against 1.5 + 3.9 ms at resolution 1)."""
+            nonlocal Y, S
             if not k:
-                return delta, np.zeros(0)
+                return self.solver.solve(rhs), np.zeros(0)
+            if fresh:
+                solved = self.solver.solve(np.column_stack([rhs, G.T]))
+                delta, Y = solved[:, 0], solved[:, 1:]
+                S = h * h * (G @ Y)
+            else:
+                delta = self.solver.solve(rhs)
             p = np.linalg.solve(S, errors - h * (G @ (dv + delta)))
             return delta + h * (Y @ p), p
 
@@ -304,16 +312,15 @@ class FloorContact:
         # first that does not falls back to a new factorization. In Newton's quadratic end
         # this replaces the factorization spent on confirming a step far below ``xtol``.
         chord = self._factored and self.max_chord > 0
-        if chord and k:
-            Y = self.solver.solve(G.T)
-            S = h * h * (G @ Y)
+        fresh = True  # the Schur part of the factorization in use is still to be made
         last = 2.0 * self.chord_tol  # the size of "the step before": the first may be chord_tol
         iterations = 0
         while True:
             d, rhs, b2, hessian = gradient_terms(dv)
             if chord:
                 for _ in range(self.max_chord):
-                    delta, p = newton_step(rhs)
+                    delta, p = newton_step(rhs, fresh)
+                    fresh = False
                     size = h * np.abs(delta).max()
                     if not size <= 0.5 * last:
                         break
@@ -337,10 +344,8 @@ class FloorContact:
             C.data[self._diagonal[zdof]] += kappa * h * h * b2
             self.solver.factorize(C)
             self._factored = True
-            if k:
-                Y = self.solver.solve(G.T)
-                S = h * h * (G @ Y)
-            delta, pressures = newton_step(rhs)
+            delta, pressures = newton_step(rhs, fresh=True)
+            fresh = False
             if not np.isfinite(delta).all():
                 raise ContactNotConverged("floor contact: non-finite velocities")
             # Stay above the floor: at most 90 % of the way to it in one step.
