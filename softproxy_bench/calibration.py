@@ -28,7 +28,7 @@ import pickle
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ import numpy as np
 
 from softproxy_bench import registry
 from softproxy_bench.design import RobotDesign
-from softproxy_bench.params import apply_params, nominal_params, save_params_file
+from softproxy_bench.params import apply_params, load_params_file, nominal_params, save_params_file
 from softproxy_bench.simulation import Simulation, SimulationDiverged
 from softproxy_bench.task import Task
 
@@ -273,6 +273,7 @@ class CalibrationResult:
     reference: str = ""
     reference_sha256: str = ""
     date: str = ""
+    note: str = ""  # what became of the record after its fit (:func:`revalidate`)
 
     def percent(self, error: float) -> float:
         return 100.0 * error / self.characteristic_length
@@ -452,6 +453,39 @@ def calibrate(
         reference_time=reference_time,
         date=datetime.date.today().isoformat(),
     )
+
+
+def revalidate(
+    task: Task, backend: str, note: str, out: str | Path | None = None, dt: float = 0.01
+) -> CalibrationResult:
+    """Restate a shipped record's errors on the task's current proxy, its parameters kept.
+
+    For a change of the proxy's structure that the parameters still fit (the Trunk's
+    segments per half, say): the errors, per-snapshot errors and the uncalibrated design's
+    errors are computed again against the record's own reference; the fit's provenance
+    (trials, seed, wall time, loss, date) stays, and ``note`` says what changed. Writes
+    the record and its plot (to ``out``, default the shipped place) and returns it.
+    """
+    path = task.params_file(backend)
+    record = load_params_file(path)
+    reference = load_reference(path.parent / record["reference"])
+    if reference_digest(reference) != record["reference_sha256"]:
+        raise ValueError(f"{path}: its reference file does not match its sha256")
+    names = {f.name for f in fields(CalibrationResult)}
+    result = CalibrationResult(**{k: v for k, v in record.items() if k in names})
+    opt, val = split(len(reference.times))
+    surface, skeleton = proxy_errors(task, backend, record["params"], reference, dt)
+    nominal, _ = proxy_errors(task, backend, nominal_params(task.design), reference, dt)
+    result.optimization_error = float(surface[opt].mean())
+    result.validation_error = float(surface[val].mean())
+    result.skeleton_optimization_error = float(skeleton[opt].mean())
+    result.skeleton_validation_error = float(skeleton[val].mean())
+    result.snapshot_errors = [float(e) for e in surface]
+    result.nominal_optimization_error = float(nominal[opt].mean())
+    result.nominal_validation_error = float(nominal[val].mean())
+    result.note = note
+    write(result, task, out)
+    return result
 
 
 # The shipped reference: positions in units of QUANTUM (10 µm) as int16 (±0.33 m), so

@@ -139,6 +139,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     by_robot = {plugin.loaded.robot.lower(): name for name, plugin in tasks.items()}
     name = by_robot.get(args.robot.lower(), args.robot.lower())
     task = registry.load_task(name)()
+    if args.revalidate:
+        result = calibration.revalidate(task, args.backend, args.revalidate, args.out, args.dt)
+        print(result.report())
+        print(f"note: {result.note}")
+        return 0
     fem_options = {"resolution": args.fem_resolution} if args.fem_resolution else {}
     begin = time.perf_counter()
     if args.reference:
@@ -229,6 +234,13 @@ def build_parser() -> argparse.ArgumentParser:
         "computing the FEM's",
     )
     calibrate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    calibrate.add_argument(
+        "--revalidate",
+        metavar="NOTE",
+        default=None,
+        help="no fit: restate the shipped record's errors on the current proxy, its "
+        "parameters kept, with NOTE saying what changed",
+    )
     calibrate.set_defaults(func=_cmd_calibrate)
     return parser
 
