@@ -4,7 +4,10 @@ Prints a markdown table in the layout of the paper's speed table. Runs pinned to
 with single-threaded BLAS. The Trunk runs a scripted push that keeps the trunk pressing
 the cube, the configuration with the most contacts.
 
-    python benchmarks/rtf.py [--steps N] [--repeats R] [--ids ID ...]
+    python benchmarks/rtf.py [--steps N] [--repeats R] [--ids ID ...] [--env-kwargs JSON]
+
+``--env-kwargs '{"n_segments": 8}'`` passes task keywords to every env (the Trunk proxy
+with its former 8 segments per half, say).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import json
 import math
 import time
 
@@ -62,11 +66,11 @@ def scripted_action(robot: str, shape: tuple[int, ...], k: int) -> np.ndarray:
     return action
 
 
-def measure(env_id: str, backend: str, dt: float, steps: int, repeats: int) -> float:
+def measure(env_id: str, backend: str, dt: float, steps: int, repeats: int, **env_kwargs) -> float:
     """Best-of-``repeats`` RTF (simulated time / wall time) over ``steps`` env steps; NaN
     where the backend refuses this dt (beyond its stability limit)."""
     try:
-        env = gym.make(env_id, backend=backend, dt=dt).unwrapped
+        env = gym.make(env_id, backend=backend, dt=dt, **env_kwargs).unwrapped
     except ValueError as err:
         print(f"<!-- {env_id} {backend} dt = {dt}: {err} -->")
         return float("nan")
@@ -90,6 +94,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     parser.add_argument("--fem-steps", type=int, default=10, help="env steps for FEM IDs")
     parser.add_argument("--ids", nargs="+", help="only these environment IDs (default: all)")
+    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="task keywords, JSON")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -103,7 +108,7 @@ def main() -> None:
             steps, repeats = (
                 (args.fem_steps, 1) if fidelity == "fem" else (args.steps, args.repeats)
             )
-            rtf = [measure(env_id, backend, dt, steps, repeats) for dt in DTS]
+            rtf = [measure(env_id, backend, dt, steps, repeats, **args.env_kwargs) for dt in DTS]
             paper = " / ".join(str(v) for v in PAPER.get(env_id, ())) or "—"
             print(
                 f"| {env_id} | {backend} | "

@@ -12,12 +12,19 @@ Choices beyond the reference, written down here as the brief asks:
 - Cables 0–3 are the long cables at +y, +z, −y, −z; cables 4–7 the short ones, same order.
 - The proxy's nominal beams are derived from the body, not copied from the authors'
   calibration (their 14.3 / 62.7 MPa on a 10 mm section is 3–80× stiffer than the
-  silicone and crushed the 4.2 g cube in contact): two halves of 0.0975 m, 8 segments
+  silicone and crushed the 4.2 g cube in contact): two halves of 0.0975 m, 7 segments
   each, E = 3 MPa on a circular section of the body's radius at the half's midpoint
   (11 mm, 7 mm). Curvature limits are first-order cable estimates, stroke / (mean cable
   radius × length): ≈ 20 1/m for the base half (short + long cables), ≈ 26 1/m for the
   tip half (long cable). Calibration against the FEM refines all of these. The curvature
   rate limit is κ_max per 0.3 s, the time a cable needs for its full stroke.
+- 7 segments per half, not the authors' 15 (31 frames): a 13.9 mm segment's chord
+  departs from the arc by ℓ²κ/8 = 0.36 mm at the fitted 15 1/m, against the proxy's 4.9 mm
+  calibration error; the shipped parameters (fitted on 8 segments) fit 7 to 4.93 mm
+  against 4.91 (MuJoCo validation), and the arc test's tip errors are 0.17–0.39 % of a
+  half (0.13–0.30 % with 8). The MuJoCo step is 12 % cheaper than with 8 (RTF 329 against
+  291 at dt = 0.01 s, interleaved in one process; ``benchmarks/rtf.py --env-kwargs
+  '{"n_segments": 8}'`` runs the former).
 - Proxy envs load the calibrated parameters shipped in ``params/Trunk-{backend}.json``
   (``leaderboards/calibration.md``); ``params="nominal"`` gives the values above. The
   calibration drives the FEM by ``CubePush.configuration_command`` (constant-curvature
@@ -105,7 +112,7 @@ def _cable_path(angle_index: int, end_x: float, n: int = 12) -> np.ndarray:
     return np.column_stack([x, r * direction[1], r * direction[2]])
 
 
-def trunk_design(n_segments: int = 8) -> RobotDesign:
+def trunk_design(n_segments: int = 7) -> RobotDesign:
     """The Trunk: 0.195 m tapered silicone cylinder, 8 cables, base slide (ROBOTS.md)."""
     half = LENGTH / 2
     # Mass split by volume of the two frusta (mass ∝ ∫ r² dx).
@@ -260,7 +267,7 @@ class CubePush(Task):
     | ``success_distance`` | 0.008 | success threshold, m |
     | ``success_bonus`` | 1.0 | ``reward_success`` on the step that succeeds |
     | ``floor_friction`` | 0.3 | cube–floor Coulomb coefficient (see module docstring) |
-    | ``n_segments`` | 8 | proxy segments per beam |
+    | ``n_segments`` | 7 | proxy segments per beam |
 
     ## Version History
     - v0: initial release. (Before the success bonus, the reward was the dense
@@ -294,7 +301,7 @@ class CubePush(Task):
         success_distance: float = 0.008,
         success_bonus: float = 1.0,
         floor_friction: float = 0.3,
-        n_segments: int = 8,
+        n_segments: int = 7,
     ) -> None:
         self.design = trunk_design(n_segments)
         self.scene = trunk_scene(floor_friction)

@@ -115,8 +115,10 @@ def test_rsl_adapter_contract():
 def test_trunk_heuristic_pushes_cube_toward_goal(random_baseline):
     """At the default dt = 10 ms, the one every score is measured at (at 2.5 ms the proxy's
     contact flings the cube more often under this push). Now and then the cube is ejected
-    at m/s speeds, which dominates the mean final distance: the typical (median) episode
-    must end closer than it started."""
+    at m/s speeds, which dominates the mean final distance (one flung cube in these ten
+    put the push's mean, 0.48 m, above random's 0.43 m with 8 successes against 0), so
+    the push must succeed more often than random, in half the episodes at least, and the
+    typical (median) episode must end closer than it started."""
     env = gym.make(ID)
     initial = []
     for i in range(10):
@@ -135,9 +137,9 @@ def test_trunk_heuristic_pushes_cube_toward_goal(random_baseline):
         finals.append(info["distance"])
     env.close()
     assert np.isclose(np.mean(finals), heuristic.mean_final_distance)
-    assert heuristic.mean_final_distance < random_baseline.mean_final_distance
+    assert heuristic.success_rate > random_baseline.success_rate
+    assert heuristic.success_rate >= 0.5
     assert np.median(finals) < np.median(initial)
-    assert heuristic.success_rate >= 0.1
 
 
 def test_evaluate_is_reproducible():

@@ -33,8 +33,9 @@ def test_constant_precurvature_gives_circular_arc(kappa):
     """Without gravity or contact, a pre-curvature κ bends a beam into an arc of curvature κ.
 
     Rigid segments of length ℓ turned by κℓ at each joint put the frames on a circle of
-    radius ℓ / (2 sin(κℓ/2)), not 1/κ: a chord error of about (κℓ)²/24 of the length,
-    ≤ 0.4 % at κ ≤ 26 1/m and ℓ = 12 mm, inside the 0.5 % of beam length asked for.
+    radius ℓ / (2 sin(κℓ/2)), not 1/κ: a chord error of about (κℓ)²/24 of the length
+    (measured at the tip, κ ≤ 25 1/m and ℓ = 13.9 mm: 0.17–0.39 % of the beam; 0.13–0.30 %
+    with 8 segments), inside the 0.5 % of beam length asked for.
     The discrete circle itself must be met to round-off (that checks the lumped
     stiffnesses 2EI/ℓ at the root, EI/ℓ inside and the series value at the junction).
     """

@@ -32,10 +32,10 @@ def test_constant_precurvature_gives_circular_arc(kappa):
     """Without gravity or contact, a pre-curvature κ bends a beam into an arc of curvature κ.
 
     All frames lie within 1 % of the beam length of the analytic arc; the error is the
-    discrete chord's, about (κℓ)²/24 of the length (measured: at most 0.30 % of a beam,
-    "tip-half +z"). The discrete circle of rigid segments turned by κℓ (κℓ/2 at the root,
-    the series split at the junction) is met to 1e-6 m: the implicit springs settle
-    exactly on K q = G κ.
+    discrete chord's, about (κℓ)²/24 of the length (measured with 7 segments per half: at
+    most 0.39 % of a beam, "tip-half +z"; 0.30 % with 8). The discrete circle of rigid
+    segments turned by κℓ (κℓ/2 at the root, the series split at the junction) is met to
+    1e-6 m: the implicit springs settle exactly on K q = G κ.
     """
     design = trunk_design()
     sim = PybulletProxy(design, WEIGHTLESS, dt=0.01)
