@@ -29,7 +29,7 @@ semidefinite friction block per candidate, which keeps A's sparsity pattern, so 
 factorization reuses PARDISO's symbolic analysis) and a backtracking line search on E that
 never lets a node reach the floor. One Newton iteration is one factorization; near the
 solution, chord steps (back-substitutions on the factorization already made, this step's or
-the last one's) replace Newton's confirming iterations while they contract. The step stops
+the last one's) replace Newton's last iterations while they contract. The step stops
 when its last step moves no DOF by more than ``xtol`` (m, over the step h). More than
 ``max_iter`` factorizations raise :class:`ContactNotConverged`. No penalty stiffness sets
 the answer: its tolerances are ``dhat`` (m) and ``eps_v`` (m/s).
@@ -129,8 +129,12 @@ class FloorContact:
             gait cycle at resolution 1: 2.23 instead of 2.66 factorizations per step, the
             walk 0.04 % apart); nodes then rest up to 0.7 µm deep in the 10 µm gap.
         chord_tol: after a full Newton step that moved no DOF by more than this over h (m),
-            steps of at most this size may reuse its factorization (chord steps).
-        max_chord: cap on chord steps in a row; 0 turns them off (pure Newton).
+            steps of at most this size may reuse its factorization (chord steps). At 10 µm
+            rather than 1 µm the step after a typical first Newton step already reuses it
+            (a gait cycle at resolution 1, dt 0.01 s: 2.23 → 1.62 factorizations per step).
+        max_chord: cap on chord steps in a row; 0 turns them off (pure Newton). A chord
+            step (a back-substitution and a gradient, ~2.5 ms at resolution 1) costs a
+            tenth of a factorization and its solve (~24 ms): 8 before a new factorization.
     """
 
     def __init__(
@@ -146,8 +150,8 @@ class FloorContact:
         xtol: float = 1e-9,
         max_iter: int = 60,
         barrier_stiffness: float = 0.1,
-        chord_tol: float = 1e-6,
-        max_chord: int = 3,
+        chord_tol: float = 1e-5,
+        max_chord: int = 8,
     ) -> None:
         if matrix.shape != (3 * n_nodes, 3 * n_nodes):
             raise ValueError("FloorContact needs every DOF free (a floating body)")
@@ -309,8 +313,9 @@ class FloorContact:
         # alone. A chord step is taken only while it stays below ``chord_tol`` and at most
         # half the step before it (Newton's or a chord's): a contraction, so they converge
         # to the step's solution (E's round-off hides their descent at these sizes); the
-        # first that does not falls back to a new factorization. In Newton's quadratic end
-        # this replaces the factorization spent on confirming a step far below ``xtol``.
+        # first that does not falls back to a new factorization. After a typical first
+        # Newton step (a few µm) this replaces Newton's second and confirming
+        # factorizations.
         chord = self._factored and self.max_chord > 0
         fresh = True  # the Schur part of the factorization in use is still to be made
         last = 2.0 * self.chord_tol  # the size of "the step before": the first may be chord_tol

@@ -13,14 +13,15 @@ DT = 0.02  # s, the pneumatic FEM's largest
 STEPS = 2  # env steps of the gait: rear legs on, then the centre
 
 
-def gait_start(max_chord: int, drift: float, dt: float = DT) -> tuple[np.ndarray, int]:
+def gait_start(max_chord: int | None, drift: float, dt: float = DT) -> tuple[np.ndarray, int]:
     """Skeleton points after every DT of the gait's first STEPS env steps, and the
-    floor contact's factorizations."""
+    floor contact's factorizations (``max_chord`` None: the solver's default)."""
     task = WalkForward()
     sim = PneumaticRobot(
         task.design, task.scene, dt=dt, resolution=RESOLUTION, max_rotation_drift=drift
     )
-    sim.contact.max_chord = max_chord
+    if max_chord is not None:
+        sim.contact.max_chord = max_chord
     path, factorizations = [], 0
     for action in GAIT[:STEPS]:
         sim.actuate(task.command(np.asarray(action), "fem"))
@@ -36,8 +37,8 @@ def gait_start(max_chord: int, drift: float, dt: float = DT) -> tuple[np.ndarray
 def runs():
     cases = {
         "newton": (0, 0.0),
-        "chord": (3, 0.0),
-        "kept matrix": (3, 0.005),
+        "chord": (None, 0.0),
+        "kept matrix": (None, 0.005),
         "half dt": (0, 0.0, DT / 2),
     }
     return {name: gait_start(*case) for name, case in cases.items()}
@@ -46,7 +47,7 @@ def runs():
 def test_chord_steps_keep_the_answer_and_save_factorizations(runs):
     """Chord steps only finish what Newton converges to: each step still ends within the
     solver's tolerance (1e-9 m per step, 60 steps), with fewer factorizations (measured:
-    8e-10 m apart, 209 factorizations against 304)."""
+    9e-10 m apart, 127 factorizations against 265)."""
     newton, newton_factorizations = runs["newton"]
     chord, chord_factorizations = runs["chord"]
     assert np.abs(chord - newton).max() < 60 * 1e-9
