@@ -157,10 +157,35 @@ def test_nodes_the_prediction_misses_are_kept_above_the_floor():
     assert sim.last_solve.active.any()
 
 
-def test_a_step_beyond_the_stability_limit_is_refused():
+def test_a_step_beyond_the_validated_range_is_refused():
     task = WalkForward()
-    with pytest.raises(ValueError, match=r"dt must be in \(0, 0.02\] s"):
-        PneumaticRobot(task.design, task.scene, dt=0.03, resolution=RESOLUTION)
+    with pytest.raises(ValueError, match=r"dt must be in \(0, 0.03\] s"):
+        PneumaticRobot(task.design, task.scene, dt=0.04, resolution=RESOLUTION)
+    with pytest.raises(ValueError, match="newton_tol must be > 0"):
+        PneumaticRobot(task.design, task.scene, dt=0.03, resolution=RESOLUTION, newton_tol=0.0)
+
+
+def test_newton_steps_walk_the_gait_at_dt_beyond_the_linear_limit():
+    """At dt = 0.03 s the linearly implicit step blew up within the gait's fifth env step
+    (|v| > 1 m/s); there the step is implicit Euler solved by Newton, and one gait cycle
+    walks as far as the linear step at dt = 0.01 s (resolution 0.75, measured: +1.123
+    against +1.142 mm, 1.7 % apart; at resolution 1 +1.024 against +1.015 mm)."""
+    task = WalkForward()
+    distances = {}
+    for dt in (0.01, 0.03):
+        sim = PneumaticRobot(task.design, task.scene, dt=dt, resolution=0.75)
+        start = sim.mass_centre()[0]
+        iterations = 0
+        for action in GAIT:
+            sim.actuate(task.command(np.asarray(action), "fem"))
+            for _ in range(round(0.6 / dt)):
+                sim.step(1)
+                iterations = max(iterations, sim.newton_iterations)
+        assert np.linalg.norm(sim.fem.velocities, axis=1).max() < 0.01  # at rest again
+        assert (iterations > 0) == (dt > 0.02)  # Newton only beyond the linear limit
+        distances[dt] = sim.mass_centre()[0] - start
+    assert distances[0.01] > 0.5e-3
+    assert distances[0.03] == pytest.approx(distances[0.01], rel=0.05)
 
 
 def test_gait_walks_forward_by_friction():

@@ -24,11 +24,17 @@ Each step of dt:
    V_c(x_new) = V_c,rest + ΔV_c (bilateral: the pressure p_c is the multiplier,
    linearized at x + h v) are solved together (:mod:`.floor_contact`: Newton with a line
    search on the step's convex energy, a Schur complement for the cavities);
-4. the step is committed.
+4. beyond ``LINEAR_MAX_DT`` (or with ``newton_tol``) steps 3 and 2 repeat at the iterate:
+   the forces, A and the cavity volumes relinearized at its end-of-step positions
+   (:meth:`FEMSimulation.relinearize_step`), the floor's lagged normals kept, until the
+   iterate moves less than ``newton_tol`` — implicit Euler solved by Newton, stable where
+   the one linearization is not (a leg's elements turning fast);
+5. the step is committed.
 
 Observables: :attr:`commanded_volumes` (m³), :meth:`volume_growth` (achieved ΔV, m³),
 :attr:`pressures` (Pa, the last step's multipliers), :attr:`last_solve` (factorizations,
-impulses, which nodes touch), :attr:`contact_impulses` (N·s).
+impulses, which nodes touch), :attr:`contact_impulses` (N·s), :attr:`newton_iterations`
+(the last step's relinearizations, 0 for the linear step).
 """
 
 from __future__ import annotations
@@ -48,11 +54,16 @@ from .slab import slab_mesh
 
 __all__ = ["PneumaticRobot"]
 
-# s. The linearly implicit step holds the cavity pressures' geometry at the step's start:
-# with the bottom layer unlocked (its shared volumetric strain) the gait ran stably at
-# dt = 0.02 s and blew up (|v| > 1 m/s within an env step) at 0.03 s, at resolutions 0.75
-# and 1.
-MAX_DT = 0.02
+# s. The linearly implicit step (one linearization, at the step's start) ran the gait
+# stably at dt = 0.02 s and blew up at 0.03 s (|v| > 1 m/s within an env step, resolutions
+# 0.75 and 1): a curling leg's elements turn too far in one step for forces linearized
+# before they turn (weightless in the air it fails from 0.01 s, 0.5 mm per step from the
+# implicit solution). Beyond LINEAR_MAX_DT the step is implicit Euler solved by Newton
+# (``newton_tol``), validated up to MAX_DT: a gait cycle at 0.03 s walks +1.022 mm against
+# +1.015 mm at 0.01 s.
+LINEAR_MAX_DT = 0.02
+MAX_DT = 0.03
+NEWTON_TOL = 1e-5  # m: Newton's default tolerance beyond LINEAR_MAX_DT
 MAX_CANDIDATE_ROUNDS = 4  # solves per step while nodes outside the candidates end under the floor
 
 
@@ -62,7 +73,7 @@ class PneumaticRobot:
     Args:
         design: a floating design with a :class:`SlabBody` and cavities.
         scene: must have a floor; objects are not supported.
-        dt: time step, s, at most ``MAX_DT`` (0.02 s: the step's stability limit).
+        dt: time step, s, at most ``MAX_DT`` (0.03 s).
         resolution: mesh refinement of :func:`.slab.slab_mesh` (spacings 4 mm in plane
             and 2 mm through the thickness at 1, divided by the resolution): 3 816 nodes
             at 1, 2 680 at 0.75 (the chambers' walls are always resolved).
@@ -77,6 +88,12 @@ class PneumaticRobot:
         max_rotation_drift: rad; the step matrix A is kept, not reassembled, while no
             element has turned by more than this since it was built
             (:class:`FEMSimulation`; 0: every step).
+        newton_tol: None: the linearly implicit step; a length (m): implicit Euler solved
+            by Newton's method, the forces, A and the cavities relinearized at each iterate
+            until it moves no node by more than this over h. Default: None up to
+            ``LINEAR_MAX_DT`` (0.02 s, where the linear step is stable), ``NEWTON_TOL``
+            (1 µm) beyond.
+        max_newton: Newton iterations before the step counts as diverged.
     """
 
     fidelity = "fem"
@@ -99,6 +116,8 @@ class PneumaticRobot:
         dhat: float = 1e-5,
         contact_max_iter: int = 60,
         max_rotation_drift: float = 0.005,
+        newton_tol: float | None = None,
+        max_newton: int = 20,
     ) -> None:
         if not self.supports(design):
             raise ValueError(
@@ -107,9 +126,14 @@ class PneumaticRobot:
             )
         if not 0 < dt <= MAX_DT + 1e-12:
             raise ValueError(
-                f"dt must be in (0, {MAX_DT}] s for the pneumatic FEM (its stability limit), "
+                f"dt must be in (0, {MAX_DT}] s for the pneumatic FEM (validated up to it), "
                 f"got {dt}"
             )
+        if newton_tol is None and dt > LINEAR_MAX_DT + 1e-12:
+            newton_tol = NEWTON_TOL
+        if newton_tol is not None and not newton_tol > 0:
+            raise ValueError(f"newton_tol must be > 0 m or None, got {newton_tol}")
+        self.newton_tol, self.max_newton = newton_tol, int(max_newton)
         if scene.floor is None:
             raise ValueError("PneumaticRobot needs a floor in the scene")
         if scene.objects:
@@ -127,6 +151,8 @@ class PneumaticRobot:
             dhat=dhat,
             contact_max_iter=contact_max_iter,
             max_rotation_drift=max_rotation_drift,
+            newton_tol=newton_tol,
+            max_newton=max_newton,
         )
         body = design.body
         slab = slab_mesh(body, design.cavities, resolution)
@@ -198,6 +224,7 @@ class PneumaticRobot:
         self.pressures = np.zeros(len(self.cavities))
         self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
         self.last_solve = None
+        self.newton_iterations = 0
 
     def actuate(self, command: np.ndarray) -> None:
         """Target volume growths (K,) m³, clipped to [0, volume_max]."""
@@ -231,35 +258,59 @@ class PneumaticRobot:
         x, v = self.fem.positions, self.fem.velocities
         A, b = self.fem.linearize_step()
         predicted = x + h * v
-        gradients, errors = [], []
-        for c, cavity in enumerate(self.cavities):
-            gradients.append((cavity.nodes, cavity.gradient(predicted)))
-            errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(predicted))
         gaps = self.contact.gaps(predicted[self._contact_nodes])
         candidates = self._contact_nodes[gaps < self.margin]
         lagged_normal = self.contact.lagged_normals()
-        for _ in range(MAX_CANDIDATE_ROUNDS):
-            result = self.contact.solve(A, b, x, v, h, candidates, gradients, np.array(errors))
-            # A node predicted clear of the floor may still end the step under it, where
-            # the barrier would have pushed it (a fast leg): take those in and solve the
-            # step again, from the same lagged normals and this solve's Δv.
-            end = x + h * (v + result.velocity_change)
-            under = self._contact_nodes[self.contact.gaps(end[self._contact_nodes]) < 0.0]
-            missed = np.setdiff1d(under, candidates)
-            if not len(missed):
-                break
-            candidates = np.union1d(candidates, missed)
-            self.contact.restore_lagged(lagged_normal, result.velocity_change.ravel())
-        else:
-            raise ContactNotConverged(
-                f"floor contact: nodes still ending under the floor after "
-                f"{MAX_CANDIDATE_ROUNDS} rounds of candidates"
+        dv = np.zeros_like(x)
+        for iteration in range(self.max_newton + 1):
+            # The cavities' volumes linearized at the iterate's end-of-step positions.
+            at = predicted + h * dv
+            gradients, errors = [], []
+            for c, cavity in enumerate(self.cavities):
+                gradient = cavity.gradient(at)
+                gradients.append((cavity.nodes, gradient))
+                ahead = float((gradient * (h * dv[cavity.nodes])).sum())
+                errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(at) + ahead)
+            if iteration:  # the same step again: its lagged normals, from the iterate
+                self.contact.restore_lagged(lagged_normal, dv.ravel())
+            result, candidates = self._solve_floor(
+                A, b, x, v, candidates, gradients, np.array(errors), lagged_normal
             )
+            change = h * np.abs(result.velocity_change - dv).max()
+            dv = result.velocity_change
+            if self.newton_tol is None or (iteration and change <= self.newton_tol):
+                break
+            if iteration == self.max_newton:
+                raise FEMDiverged(
+                    f"t = {self.time:.4g} s: implicit Euler's Newton iterations still moved "
+                    f"{change:.2e} m after {self.max_newton} (newton_tol {self.newton_tol} m)"
+                )
+            A, b = self.fem.relinearize_step(dv)
+        self.newton_iterations = iteration
         self.last_solve = result
         self.pressures = result.pressures.copy()
         self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
         self.contact_impulses[candidates] = result.impulses
-        self.fem.finish_step(velocity_change=result.velocity_change)
+        self.fem.finish_step(velocity_change=dv)
+
+    def _solve_floor(self, A, b, x, v, candidates, gradients, errors, lagged_normal):
+        """The floor contact's solve of A Δv = b, and the candidates it ended with."""
+        for _ in range(MAX_CANDIDATE_ROUNDS):
+            result = self.contact.solve(A, b, x, v, self.dt, candidates, gradients, errors)
+            # A node predicted clear of the floor may still end the step under it, where
+            # the barrier would have pushed it (a fast leg): take those in and solve the
+            # step again, from the same lagged normals and this solve's Δv.
+            end = x + self.dt * (v + result.velocity_change)
+            under = self._contact_nodes[self.contact.gaps(end[self._contact_nodes]) < 0.0]
+            missed = np.setdiff1d(under, candidates)
+            if not len(missed):
+                return result, candidates
+            candidates = np.union1d(candidates, missed)
+            self.contact.restore_lagged(lagged_normal, result.velocity_change.ravel())
+        raise ContactNotConverged(
+            f"floor contact: nodes still ending under the floor after "
+            f"{MAX_CANDIDATE_ROUNDS} rounds of candidates"
+        )
 
     def skeleton_points(self) -> np.ndarray:
         return self._state_map(self.fem.positions)

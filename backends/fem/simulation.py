@@ -414,6 +414,47 @@ class FEMSimulation:
         self._pending = (x_new, v_new)
         return rhs
 
+    def relinearize_step(self, velocity_change: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
+        """Newton's linearization of the pending step at the iterate Δv (the implicit
+        Euler step solved exactly rather than linearly implicit).
+
+        With v = v₀ + Δv and x = x₀ + h v, the step's residual is
+        R(Δv) = M Δv − h (f(x) + f_ext − α M v − β K v); this re-evaluates the forces and
+        reassembles A = (1 + hα) M + (hβ + h²) K at x, so that A Δv' = b is Newton's model
+        around Δv: b = A Δv − R(Δv). The pending step is kept: commit it with
+        :meth:`finish_step` and the final Δv.
+
+        Args:
+            velocity_change: (N, 3) the iterate Δv, m/s (zero on fixed nodes).
+
+        Returns:
+            (A, b) as :meth:`linearize_step`'s, at the iterate.
+
+        Raises:
+            SimulationDiverged: on an exploded strain.
+        """
+        if self._pending is None:
+            raise RuntimeError("relinearize_step() needs a linearize_step() first")
+        h = self.dt
+        alpha, beta = self.rayleigh
+        x_new, v_new = self._pending
+        dv = np.asarray(velocity_change, dtype=float).reshape(-1, 3)
+        v = v_new + dv
+        state = self.elasticity.evaluate(x_new + h * dv)
+        self._check_strain(state, f"t = {self._time:.4g} s, Newton iterate")
+        A = self._assemble_matrix(state.rotations)
+        K_ff, K_fc = self._assembler.K_ff, self._assembler.K_fc
+        free = self.free_dofs
+        masses = self._dof_masses[free]
+        dv_free, v_free = dv.ravel()[free], v.ravel()[free]
+        stiff_v = K_ff @ v_free
+        if len(self.fixed_nodes):
+            stiff_v += K_fc @ v[self.fixed_nodes].ravel()
+        forces = (state.forces + self._applied_forces()).ravel()[free]
+        rhs = A @ dv_free - masses * dv_free
+        rhs += h * (forces - alpha * masses * v_free - beta * stiff_v)
+        return A, rhs
+
     def factorization_state(self) -> dict | None:
         """What a copy needs to continue bit for bit with a reused factorization: the
         rotations A was built with and the cached columns A⁻¹ eⱼ (None before a step)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse.linalg as spla
 from softproxy_bench.backends.fem import FEMSimulation, Material, SimulationDiverged, TetMesh
 
 MATERIAL = Material(young=1e6, poisson=0.3, density=1000.0)
@@ -139,3 +140,46 @@ def test_reused_factorization_is_refreshed_by_rotation_and_reset(mesh):
     assert sim.factorizations == used + 1
     with pytest.raises(ValueError, match="max_rotation_drift"):
         clamped(mesh, max_rotation_drift=-0.1)
+
+
+def test_newton_relinearization_solves_implicit_euler_exactly(mesh):
+    """relinearize_step is Newton's model of the implicit Euler step at an iterate: its
+    iterations drive the step's residual R(Δv) = M Δv − h (f(x₀ + h v) + m g − α M v −
+    β K v), v = v₀ + Δv, toward round-off, where the single linearization of the linearly
+    implicit step is far off for a cantilever falling for 0.1 s in one step (measured:
+    0.46 N·s, then 3e-4, 1e-4, 2e-6 … 7e-13 after 8 iterations; a node's weight over the
+    step is 2e-3 N·s). The corotational K lacks the rotations' derivative, so the
+    convergence is linear, not quadratic."""
+    h = 0.1
+    sim = clamped(mesh, dt=h, rayleigh=(0.1, 0.01))
+    free = sim.free_dofs
+    masses = np.repeat(sim.masses, 3)[free]
+    alpha, beta = sim.rayleigh
+
+    def residual(dv: np.ndarray) -> float:
+        x_new, v_new = sim._pending
+        v = v_new + dv
+        state = sim.elasticity.evaluate(x_new + h * dv)
+        K = sim._assembler.assemble(state.rotations)[0]
+        forces = (state.forces + sim.masses[:, None] * sim.gravity).ravel()[free]
+        r = masses * dv.ravel()[free] - h * (
+            forces - alpha * masses * v.ravel()[free] - beta * (K @ v.ravel()[free])
+        )
+        return float(np.abs(r).max())
+
+    def solve(A, b) -> np.ndarray:
+        dv = np.zeros(3 * mesh.n_nodes)
+        dv[free] = spla.spsolve(A.tocsc(), b)
+        return dv.reshape(-1, 3)
+
+    dv = solve(*sim.linearize_step())
+    residuals = [residual(dv)]
+    for _ in range(8):
+        dv = solve(*sim.relinearize_step(dv))
+        residuals.append(residual(dv))
+    scale = h * float(np.abs(sim.masses * 9.81).max())  # one step of a node's weight, N·s
+    assert residuals[0] > 1e-3 * scale, residuals  # the linear step is not the solution
+    assert residuals[-1] < 1e-8 * scale, residuals
+    assert residuals[-1] < 1e-5 * residuals[0], residuals
+    sim.finish_step(velocity_change=dv)
+    assert sim.time == pytest.approx(h)
