@@ -59,7 +59,7 @@ __all__ = ["PneumaticRobot"]
 # 0.75 and 1): a curling leg's elements turn too far in one step for forces linearized
 # before they turn (weightless in the air it fails from 0.01 s, 0.5 mm per step from the
 # implicit solution). Beyond LINEAR_MAX_DT the step is implicit Euler solved by Newton
-# (``newton_tol``), validated up to MAX_DT: a gait cycle at 0.03 s walks +1.022 mm against
+# (``newton_tol``), validated up to MAX_DT: a gait cycle at 0.03 s walks +1.024 mm against
 # +1.015 mm at 0.01 s.
 LINEAR_MAX_DT = 0.02
 MAX_DT = 0.03
@@ -92,7 +92,7 @@ class PneumaticRobot:
             by Newton's method, the forces, A and the cavities relinearized at each iterate
             until it moves no node by more than this over h. Default: None up to
             ``LINEAR_MAX_DT`` (0.02 s, where the linear step is stable), ``NEWTON_TOL``
-            (1 µm) beyond.
+            (10 µm) beyond.
         max_newton: Newton iterations before the step counts as diverged.
     """
 
