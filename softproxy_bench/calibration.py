@@ -464,7 +464,8 @@ def revalidate(
     segments per half, say): the errors, per-snapshot errors and the uncalibrated design's
     errors are computed again against the record's own reference; the fit's provenance
     (trials, seed, wall time, loss, date) stays, and ``note`` says what changed. Writes
-    the record and its plot (to ``out``, default the shipped place) and returns it.
+    the record and its plot (to ``out``, with a copy of the reference, or by default to the
+    shipped place) and returns it.
     """
     path = task.params_file(backend)
     record = load_params_file(path)
@@ -484,7 +485,7 @@ def revalidate(
     result.nominal_optimization_error = float(nominal[opt].mean())
     result.nominal_validation_error = float(nominal[val].mean())
     result.note = note
-    write(result, task, out)
+    write(result, task, out, None if out is None else reference)
     return result
 
 

@@ -165,7 +165,7 @@ def test_revalidate_restates_errors_on_a_changed_proxy_and_keeps_the_fit(tmp_pat
     )
     # The structure changed the error (by 0.02 mm here), and the record holds the new one.
     assert abs(record["validation_error"] - shipped["validation_error"]) > 1e-6
-    reference = calibration.load_reference(task.params_file("mujoco").parent / record["reference"])
+    reference = calibration.load_reference(tmp_path / record["reference"])  # copied beside
     surface, _ = calibration.proxy_errors(task, "mujoco", record["params"], reference)
     _, val = calibration.split(len(surface))
     assert record["validation_error"] == pytest.approx(surface[val].mean(), abs=1e-12)
