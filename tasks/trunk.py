@@ -272,7 +272,8 @@ class CubePush(Task):
     ## Version History
     - v0: initial release. (Before the success bonus, the reward was the dense
       ``0.7 (d₀ − d)/d₀ + 0.3 c`` per step: positive on every step, so terminating on
-      success lost the agent its future reward and PPO learned to leave the cube alone.)
+      success lost the agent its future reward and PPO learned to leave the cube alone.
+      Until 2026-12-15 the proxy had 8 segments per half; ``n_segments=8`` restores them.)
     """
 
     robot: ClassVar[str] = "Trunk"
