@@ -22,7 +22,7 @@ FAST_KWARGS = {
     "fem": {"dt": 0.03, "backend_options": {"resolution": 1}},
     # 0.75 (2 680 nodes): at 0.5 one element spans a chamber's height. The pneumatic FEM
     # takes dt up to 0.03 s, but beyond 0.02 s its step iterates Newton's method and is
-    # slower per simulated second (RTF 0.055 against 0.156 at resolution 1).
+    # slower per simulated second (RTF 0.063 against 0.18 at resolution 1).
     "Multigait-FEM-v0": {"dt": 0.02, "backend_options": {"resolution": 0.75}},
 }
 

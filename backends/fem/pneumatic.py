@@ -276,9 +276,11 @@ class PneumaticRobot:
             result, candidates = self._solve_floor(
                 A, b, x, v, candidates, gradients, np.array(errors), lagged_normal
             )
-            change = h * np.abs(result.velocity_change - dv).max()
-            dv = result.velocity_change
-            if self.newton_tol is None or (iteration and change <= self.newton_tol):
+            previous, dv = dv, result.velocity_change
+            if self.newton_tol is None:  # the linearly implicit step: one solve
+                break
+            change = h * np.abs(dv - previous).max()
+            if iteration and change <= self.newton_tol:
                 break
             if iteration == self.max_newton:
                 raise FEMDiverged(
