@@ -2,12 +2,18 @@
 
 A task never touches engine arrays: it reads a :class:`~softproxy_bench.simulation.Simulation`
 through its named accessors (``skeleton_points()``, ``object_pose("cube")``).
+
+The ``check_*`` functions validate a task's keywords in its constructor: a value of the
+wrong type raises TypeError, one out of range ValueError; both messages name the keyword,
+the value given and what is valid.
 """
 
 from __future__ import annotations
 
 import abc
 import inspect
+import math
+from numbers import Integral, Real
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -17,14 +23,110 @@ import numpy as np
 from softproxy_bench.design import RobotDesign, Scene
 from softproxy_bench.simulation import Fidelity, Simulation
 
-__all__ = ["Task"]
+__all__ = [
+    "FRICTION_MAX",
+    "Task",
+    "check_flag",
+    "check_integer",
+    "check_interval",
+    "check_number",
+]
+
+# Largest Coulomb coefficient a task takes. Real material pairs rarely exceed 1–2 (rubber
+# or silicone on dry, rough ground), and the MuJoCo proxy's contacts soften as μ grows:
+# under random actions (5 seeds) the Multigait's neutral fibre sinks under the floor by
+# 1.1 mm at μ = 2, 5 mm at 3 and 84 mm at 10, the Trunk's cube by up to 3 mm at 2, 80 mm
+# at 5 and through the floor at 10. (pybullet and the FEM held at 10.)
+FRICTION_MAX = 2.0
+
+
+def _why(why: str) -> str:
+    return f" ({why})" if why else ""
+
+
+def _is_real(value: object) -> bool:
+    """Whether ``value`` is a real number (a bool is not one)."""
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def check_number(
+    name: str,
+    value: object,
+    low: float = -math.inf,
+    high: float = math.inf,
+    *,
+    low_open: bool = False,
+    unit: str = "",
+    why: str = "",
+) -> float:
+    """``value`` as a float, finite and in [low, high] (with ``low_open``, low excluded).
+
+    Args:
+        unit: the unit that follows the range in the message, e.g. ``" m"``.
+        why: what the bounds are, appended to the message in parentheses.
+
+    Raises:
+        TypeError: not a real number.
+        ValueError: NaN, infinite or out of range.
+    """
+    opening = "(" if low_open or low == -math.inf else "["
+    closing = "]" if high < math.inf else ")"
+    what = f"a finite number in {opening}{low:g}, {high:g}{closing}{unit}" + _why(why)
+    if not _is_real(value):
+        raise TypeError(f"{name} must be {what}, got {value!r} ({type(value).__name__})")
+    number = float(value)
+    above = low < number if low_open else low <= number
+    if not (math.isfinite(number) and above and number <= high):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return number
+
+
+def check_interval(
+    name: str, value: object, low: float, high: float, *, unit: str = "", why: str = ""
+) -> tuple[float, float]:
+    """``value`` as a pair ``(a, b)`` of finite floats with low <= a <= b <= high;
+    ``unit`` and ``why`` as for :func:`check_number`.
+
+    Raises:
+        TypeError: not a tuple, list or array of two real numbers.
+        ValueError: a NaN or infinite end, a > b, or an end outside [low, high].
+    """
+    what = f"a pair (a, b) of finite numbers with {low:g} <= a <= b <= {high:g}{unit}"
+    what += _why(why)
+    pair = isinstance(value, (tuple, list, np.ndarray)) and len(value) == 2
+    if not (pair and all(_is_real(end) for end in value)):
+        raise TypeError(f"{name} must be {what}, got {value!r}")
+    a, b = (float(end) for end in value)
+    if not (math.isfinite(a) and math.isfinite(b) and low <= a <= b <= high):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return a, b
+
+
+def check_integer(name: str, value: object, low: int) -> int:
+    """``value`` as an int >= low; TypeError unless an integer (bool is not one),
+    ValueError if smaller."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise TypeError(
+            f"{name} must be an integer >= {low}, got {value!r} ({type(value).__name__})"
+        )
+    if value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def check_flag(name: str, value: object) -> bool:
+    """``value`` as a bool; TypeError unless it is one (a Python or numpy bool)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")
+    return bool(value)
 
 
 class Task(abc.ABC):
     """One robot design, its scene and its objective.
 
     Subclasses set the class attributes and implement the hooks. Keyword arguments of the
-    subclass constructor are the environment's tunables (``gymnasium.make(ID, **kwargs)``).
+    subclass constructor are the environment's tunables (``gymnasium.make(ID, **kwargs)``);
+    the constructor validates each with the ``check_*`` functions.
 
     Attributes:
         robot: robot name, used in the environment IDs ``{robot}-{Proxy|FEM}-v0``.

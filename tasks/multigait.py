@@ -59,7 +59,7 @@ from softproxy_bench.design import (
     SurfaceMesh,
 )
 from softproxy_bench.simulation import Fidelity, Simulation
-from softproxy_bench.task import Task
+from softproxy_bench.task import FRICTION_MAX, Task, check_flag, check_integer, check_number
 
 __all__ = ["GAIT", "WalkForward", "extruded_surface", "multigait_design", "multigait_scene"]
 
@@ -377,12 +377,16 @@ class WalkForward(Task):
     (default 12 steps of 0.6 s) or on divergence.
 
     ## Arguments
-    | keyword | default | meaning |
-    |---|---|---|
-    | ``all_or_nothing`` | True | binary groups |
-    | ``symmetric`` | True | 3 groups instead of 5 cavities |
-    | ``friction`` | 0.7 | body–floor Coulomb coefficient |
-    | ``n_segments`` | 4 | proxy segments per leg |
+    | keyword | default | valid | meaning |
+    |---|---|---|---|
+    | ``all_or_nothing`` | True | bool | binary groups |
+    | ``symmetric`` | True | bool | 3 groups instead of 5 cavities |
+    | ``friction`` | 0.7 | [0, 2] | body–floor Coulomb coefficient (0: frictionless) |
+    | ``n_segments`` | 4 | integer ≥ 1 | proxy segments per leg |
+
+    A value of the wrong type raises TypeError, one outside its range ValueError. Real
+    material pairs rarely exceed μ = 2, and beyond it the MuJoCo proxy sinks into the floor
+    (5 mm at μ = 3; ``FRICTION_MAX``).
 
     ## Info
     ``x_position`` (m): the mass centre's x; ``forward_distance`` (m): its x − its x at
@@ -418,10 +422,14 @@ class WalkForward(Task):
         friction: float = 0.7,
         n_segments: int = 4,
     ) -> None:
+        self.all_or_nothing = check_flag("all_or_nothing", all_or_nothing)
+        self.symmetric = check_flag("symmetric", symmetric)
+        friction = check_number(
+            "friction", friction, 0.0, FRICTION_MAX, why="the body–floor Coulomb coefficient"
+        )
+        n_segments = check_integer("n_segments", n_segments, 1)
         self.design = replace(multigait_design(n_segments), friction=friction)
         self.scene = multigait_scene()
-        self.all_or_nothing = all_or_nothing
-        self.symmetric = symmetric
         # Proxy DoFs in design order: both spine halves follow the centre cavity.
         self._dof_cavity = np.array([CAVITIES.index(c) for c in ("centre", "centre", *LEGS)])
         self._volume_max = np.array([c.volume_max for c in self.design.cavities])

@@ -54,7 +54,14 @@ from softproxy_bench.design import (
     TaperedCylinderBody,
 )
 from softproxy_bench.simulation import Fidelity, Simulation
-from softproxy_bench.task import Task
+from softproxy_bench.task import (
+    FRICTION_MAX,
+    Task,
+    check_flag,
+    check_integer,
+    check_interval,
+    check_number,
+)
 
 __all__ = ["CubePush", "tapered_cylinder_surface", "trunk_design", "trunk_scene"]
 
@@ -64,6 +71,20 @@ MASS = 0.042  # kg
 FLOOR_Y = -0.055  # m, top face of the floor
 CUBE_SIZE = (0.04, 0.08, 0.04)  # m
 N_STATE_POINTS = 16
+BASE_RANGE = (-0.200, 0.0)  # m, the base's travel along x; it rests at 0
+# How far from the base the cube's centre can be pushed: the trunk's surface reaches
+# LENGTH + RADIUS_TIP = 0.200 m, and the centre of a cube lies at most half its
+# footprint's diagonal (0.028 m) beyond a point the trunk touches; 0.228 m, rounded up.
+REACH = 0.23  # m
+# Where goals and cube starts may lie (x–z, m): within REACH of the base's travel, a box
+# that holds every point the trunk can push the cube to.
+WORKSPACE_X = (BASE_RANGE[0] - REACH, BASE_RANGE[1] + REACH)
+WORKSPACE_Z = (-REACH, REACH)
+# The cube–floor coefficient starts at ice's, 10× above the last value the proxies take:
+# the MuJoCo proxy's nearly frictionless cube–floor contact launches the cube upward
+# (random actions, 10 seeds: all at μ = 0, half at 1e-4, none at 1e-3), and pybullet
+# divides by √μ (ZeroDivisionError at μ = 0).
+FLOOR_FRICTION_MIN = 0.01
 
 
 def _radius(x: np.ndarray | float) -> np.ndarray | float:
@@ -167,7 +188,7 @@ def trunk_design(n_segments: int = 7) -> RobotDesign:
         surface=tapered_cylinder_surface(),
         body=TaperedCylinderBody(LENGTH, RADIUS_BASE, RADIUS_TIP),
         cables=cables,
-        base=BaseSlide(axis=(1.0, 0.0, 0.0), range=(-0.200, 0.0), rate=0.5),
+        base=BaseSlide(axis=(1.0, 0.0, 0.0), range=BASE_RANGE, rate=0.5),
         friction=0.9,
     )
 
@@ -216,6 +237,19 @@ def trunk_scene(floor_friction: float = 0.3) -> Scene:
     )
 
 
+def _check_clear_of_trunk(x_range: tuple[float, float], z_range: tuple[float, float]) -> None:
+    """ValueError unless every cube start in ``x_range`` × ``z_range`` (m) keeps the cube
+    clear of the trunk at rest (one started inside it is pushed out, or flung, at once)."""
+    x_low, x_high = -RADIUS_BASE - CUBE_SIZE[0] / 2, LENGTH + CUBE_SIZE[0] / 2
+    z_high = RADIUS_BASE + CUBE_SIZE[2] / 2
+    if x_range[0] < x_high and x_range[1] > x_low and z_range[0] < z_high and z_range[1] > -z_high:
+        raise ValueError(
+            f"cube_x_range × cube_z_range must keep the cube clear of the trunk at rest, so "
+            f"no start with {x_low:g} < x < {x_high:g} and {-z_high:g} < z < {z_high:g} m, "
+            f"got cube_x_range={x_range}, cube_z_range={z_range}"
+        )
+
+
 class CubePush(Task):
     """Trunk-{Proxy,FEM}-v0: push a cube on the floor to a goal with the Trunk.
 
@@ -258,16 +292,26 @@ class CubePush(Task):
     (``max_episode_steps``, default 20 steps of 0.3 s) or on divergence.
 
     ## Arguments
-    | keyword | default | meaning |
-    |---|---|---|
-    | ``goal_x_range`` | (0.130, 0.135) | goal x range, m |
-    | ``goal_z_range`` | (0.030, 0.070) | goal z range, m |
-    | ``random_cube_start`` | False | draw the cube start |
-    | ``cube_x_range``, ``cube_z_range`` | (0.08, 0.12), (0.04, 0.05) | cube start ranges, m |
-    | ``success_distance`` | 0.008 | success threshold, m |
-    | ``success_bonus`` | 1.0 | ``reward_success`` on the step that succeeds |
-    | ``floor_friction`` | 0.3 | cube–floor Coulomb coefficient (see module docstring) |
-    | ``n_segments`` | 7 | proxy segments per beam |
+    | keyword | default | valid | meaning |
+    |---|---|---|---|
+    | ``goal_x_range`` | (0.130, 0.135) | in [−0.43, 0.23] | goal x range, m |
+    | ``goal_z_range`` | (0.030, 0.070) | in [−0.23, 0.23] | goal z range, m |
+    | ``random_cube_start`` | False | bool | draw the cube start |
+    | ``cube_x_range`` | (0.08, 0.12) | in [−0.43, 0.23] | cube start x range, m |
+    | ``cube_z_range`` | (0.04, 0.05) | in [−0.23, 0.23] | cube start z range, m |
+    | ``success_distance`` | 0.008 | > 0 | success threshold, m |
+    | ``success_bonus`` | 1.0 | ≥ 0 | ``reward_success`` on the step that succeeds |
+    | ``floor_friction`` | 0.3 | [0.01, 2] | cube–floor Coulomb coefficient (module docstring) |
+    | ``n_segments`` | 7 | integer ≥ 1 | proxy segments per beam |
+
+    Numbers must be finite, a range a pair (low, high) with low ≤ high; a wrong type raises
+    TypeError, a value outside its range ValueError. Goals and cube starts lie within the
+    trunk's reach, 0.23 m around the base's travel in x–z (its surface reaches 0.200 m from
+    the base, the cube's centre 0.028 m beyond that), and a cube start keeps the cube clear
+    of the trunk at rest: no centre with −0.033 < x < 0.215 m and |z| < 0.033 m. A negative
+    bonus would make success a loss. μ runs from ice's 0.01 (the proxies fail near 0, see
+    ``FLOOR_FRICTION_MIN``) to 2 (``FRICTION_MAX``: beyond it the MuJoCo proxy's cube sinks
+    into the floor, 80 mm at μ = 5).
 
     ## Version History
     - v0: initial release. (Before the success bonus, the reward was the dense
@@ -304,20 +348,41 @@ class CubePush(Task):
         floor_friction: float = 0.3,
         n_segments: int = 7,
     ) -> None:
-        self.design = trunk_design(n_segments)
+        reach = "the trunk's reach"
+        self.goal_x_range = check_interval(
+            "goal_x_range", goal_x_range, *WORKSPACE_X, unit=" m", why=reach
+        )
+        self.goal_z_range = check_interval(
+            "goal_z_range", goal_z_range, *WORKSPACE_Z, unit=" m", why=reach
+        )
+        self.random_cube_start = check_flag("random_cube_start", random_cube_start)
+        self.cube_x_range = check_interval(
+            "cube_x_range", cube_x_range, *WORKSPACE_X, unit=" m", why=reach
+        )
+        self.cube_z_range = check_interval(
+            "cube_z_range", cube_z_range, *WORKSPACE_Z, unit=" m", why=reach
+        )
+        _check_clear_of_trunk(self.cube_x_range, self.cube_z_range)
+        self.success_distance = check_number(
+            "success_distance", success_distance, 0.0, low_open=True, unit=" m"
+        )
+        self.success_bonus = check_number(
+            "success_bonus", success_bonus, 0.0, why="reaching the goal is never a loss"
+        )
+        floor_friction = check_number(
+            "floor_friction",
+            floor_friction,
+            FLOOR_FRICTION_MIN,
+            FRICTION_MAX,
+            why="the cube–floor Coulomb coefficient, from ice's to rubber's",
+        )
+        self.design = trunk_design(check_integer("n_segments", n_segments, 1))
         self.scene = trunk_scene(floor_friction)
         # The configuration command is fixed by the nominal design: an env's calibrated
         # (or noisy) proxy parameters must not change what the FEM is asked to do.
         self._stroke_map = _cable_curvature_map(self.design)
         self._kappa_nominal = np.array([d.curvature_max for _, d in self.design.bending_dofs])
-        self.goal_x_range = goal_x_range
-        self.goal_z_range = goal_z_range
-        self.random_cube_start = random_cube_start
-        self.cube_x_range = cube_x_range
-        self.cube_z_range = cube_z_range
-        self.success_distance = success_distance
-        self.success_bonus = success_bonus
-        self.goal = np.array([np.mean(goal_x_range), np.mean(goal_z_range)])
+        self.goal = np.array([np.mean(self.goal_x_range), np.mean(self.goal_z_range)])
         self.initial_distance = 1.0
         self._last_potentials = (0.0, 0.0)  # (distance, contact) at the previous step
 
