@@ -2,19 +2,31 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene
 
-__all__ = ["Backend", "Fidelity", "Simulation", "SimulationDiverged"]
+__all__ = ["Backend", "Fidelity", "Simulation", "SimulationDiverged", "check_time_step"]
 
 Fidelity = Literal["proxy", "fem"]
 
 
 class SimulationDiverged(RuntimeError):
     """Raised by a backend when its state became non-finite or left any plausible range."""
+
+
+def check_time_step(dt: float, max_dt: float, limit: str) -> None:
+    """Refuse a time step ``dt`` (s) that is not finite and positive or exceeds ``max_dt``
+    (s), the largest a backend can take; ``limit`` says what sets it."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite time step > 0 s, got {dt!r}")
+    if dt > max_dt:
+        raise ValueError(
+            f"dt = {dt} s exceeds this model's largest time step, {max_dt:.4g} s: {limit}"
+        )
 
 
 @runtime_checkable

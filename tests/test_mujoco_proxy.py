@@ -76,7 +76,8 @@ def test_base_follows_command_at_rate_limit():
     sim = MujocoProxy(design, WEIGHTLESS)
     sim.actuate(np.array([0, 0, 0, 0, -0.2]))
     sim.step(10)  # 0.1 s at 0.5 m/s: 0.05 m
-    assert sim.skeleton_points()[0, 0] == pytest.approx(-0.05, abs=1e-3)
+    # The servo's implicit inertia (armature h·kv) lags it by under half a step's travel.
+    assert sim.skeleton_points()[0, 0] == pytest.approx(-0.05, abs=0.5 * 0.5 * 0.01)
     sim.step(60)
     assert sim.skeleton_points()[0, 0] == pytest.approx(-0.2, abs=1e-3)
 
@@ -108,15 +109,24 @@ def test_cube_rests_without_contact():
     np.testing.assert_allclose(env.unwrapped.simulation.object_pose("cube"), start, atol=1e-4)
 
 
-def test_unstable_model_is_reported_as_diverged():
-    """A damping time far below dt/2 makes the stiff hinges explode: detected, never NaN."""
+def test_time_step_beyond_the_damping_limit_is_refused():
+    """An overdamped hinge overshoots beyond dt = 2τ: such a dt is refused, naming the limit."""
     design = trunk_design()
-    beams = tuple(dataclasses.replace(b, damping_time=1e-9) for b in design.beams)
+    beams = tuple(dataclasses.replace(b, damping_time=0.01) for b in design.beams)
     design = dataclasses.replace(design, beams=beams)
-    sim = MujocoProxy(design, trunk_scene(), dt=0.03)
-    sim.actuate(np.array([20.0, 20.0, 26.0, 26.0, 0.0]))
-    with pytest.raises(SimulationDiverged):
-        sim.step(100)
+    assert MujocoProxy.max_dt(design, trunk_scene()) == pytest.approx(0.02)
+    MujocoProxy(design, trunk_scene(), dt=0.02)
+    with pytest.raises(ValueError, match=r"dt = 0.03 s exceeds .* 0.02 s: twice the shortest"):
+        MujocoProxy(design, trunk_scene(), dt=0.03)
+    with pytest.raises(ValueError, match="finite time step"):
+        MujocoProxy(trunk_design(), trunk_scene(), dt=float("nan"))
+
+
+def test_multigait_at_its_env_step_is_refused():
+    """dt = 0.6 s (one step per env step) once ran the gait 1.43 m backward, 38 mm under the
+    floor, unflagged."""
+    with pytest.raises(ValueError, match="exceeds this model's largest time step"):
+        gym.make("Multigait-Proxy-v0", dt=0.6)
 
 
 def test_a_state_mujoco_resets_is_reported_as_diverged():
@@ -130,16 +140,8 @@ def test_a_state_mujoco_resets_is_reported_as_diverged():
 
 def test_env_truncates_on_divergence():
     env = gym.make("Trunk-Proxy-v0", dt=0.03)
-    unwrapped = env.unwrapped
-    design = unwrapped.task.design
-    beams = tuple(dataclasses.replace(b, damping_time=1e-9) for b in design.beams)
-    unwrapped.simulation = MujocoProxy(
-        dataclasses.replace(design, beams=beams), unwrapped.task.scene, dt=0.03
-    )
     env.reset(seed=0)
-    for _ in range(10):
-        obs, reward, terminated, truncated, info = env.step(np.ones(5, dtype=np.float32))
-        if truncated:
-            break
+    env.unwrapped.simulation.data.qvel[3] = 1e12  # beyond mjMAXVAL: MuJoCo resets
+    obs, reward, terminated, truncated, info = env.step(np.ones(5, dtype=np.float32))
     assert truncated and not terminated and info["diverged"] is True
     assert "diverged_reason" in info and np.all(np.isfinite(obs)) and reward == 0.0

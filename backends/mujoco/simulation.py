@@ -8,18 +8,25 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
   k = E·I/ℓ inside a beam, 2·E·I/ℓ at a clamped root (it carries half a segment) and the
   series value of two half segments where a child beam meets its parent. Damping is
   ``damping_time · k`` (a time constant, s), integrated implicitly (``implicitfast``);
-  stable while ``damping_time`` > dt / 2.
+  stable while dt < 2 · ``damping_time`` (:meth:`MujocoProxy.max_dt`).
 - Pre-curvature is exact: the spring law is linear in (θ − θ_rest), so a rest curvature κ
   equals a joint torque k·κ·ℓ = E·I·κ. One ``motor`` per bending DoF acts on a fixed
   tendon over that beam's hinges with gear E·I, so ``ctrl`` is the curvature in 1/m. With
   no load the frames then lie exactly on the circular arc of curvature κ.
-- Each hinge carries armature c·dt (its damping times the step) so that contacts, which
-  MuJoCo solves before the implicit damping, see the joint's true implicit inertia.
+- MuJoCo sizes contact forces with the mass matrix alone and applies the implicit
+  velocity terms afterwards, so every implicit term c is also given as armature c·dt
+  (a hinge's damping, the base's velocity servo): contacts then meet the inertia the
+  implicit step really has. Without the base's, a reversal of the base ramp (a
+  velocity servo of h·kv = 1 kg on a 40 g robot) was sized as a 120 N push of 40 g:
+  the 4.2 g cube left at 10 m/s.
 - The base slides along the design's axis, driven by a position servo plus a velocity
   feed-forward servo following the rate-limited ramp.
 - Contacts are explicit geom pairs, so the chain never meets itself: capsules meet the
   objects (free bodies, after the robot in the tree); the floor meets the objects and a
-  sphere at every frame (the capsules' end caps, each once).
+  sphere at every frame (the capsules' end caps, each once). They are speculative (as
+  PhysX's): pairs closer than ``APPROACH_SPEED`` · dt are in the constraint problem with
+  their reference at contact, so a body approaching at up to that speed is stopped at
+  the surface instead of a step inside it, and nearly hard (impedance ``CONTACT_IMPEDANCE``).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import mujoco
 import numpy as np
 
 from softproxy_bench.design import Beam, BendingDoF, RobotDesign, Scene
-from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy
 
 __all__ = ["MujocoProxy", "build_spec"]
@@ -36,6 +43,14 @@ __all__ = ["MujocoProxy", "build_spec"]
 BASE_KP = 2000.0  # N/m, base position servo
 BASE_KV = 100.0  # N·s/m, base velocity servo (implicit, any value is stable)
 BASE_MASS = 0.01  # kg, the base plate
+# m/s: the fastest approach a contact anticipates within one step: the FEM Trunk's tip moves
+# at up to 1.8 m/s under random and bang-bang actions. A soft contact detected only once
+# touching let a body sink v·dt into the floor (20 mm at 1.5 m/s and dt = 0.01 s).
+APPROACH_SPEED = 2.0
+# Contact impedance d (solimp's dmin = dmax): a contact yields (1 − d) of the acceleration
+# pressing into it; MuJoCo's 0.9–0.95 let a fully bent trunk rest 6.6 mm inside the floor,
+# 0.99 lets it rest 1.5 mm inside.
+CONTACT_IMPEDANCE = 0.99
 MAX_POSITION = 10.0  # m: a state point farther than this from the origin has diverged
 # Newton's termination tolerance (scaled improvement and gradient). Its iterations are spent
 # finding the contacts' active set, which ends with an exact step, so a tighter tolerance
@@ -176,6 +191,7 @@ def _add_contact_pairs(spec, floor, objects, capsules, spheres) -> None:
         slide, spin, roll = np.maximum(a.friction, b.friction)
         pair.friction = [slide, slide, spin, roll, roll]
         pair.condim = max(a.condim, b.condim)
+        pair.solimp[:2] = CONTACT_IMPEDANCE
     for geom in spec.geoms:
         geom.contype = geom.conaffinity = 0
 
@@ -192,6 +208,8 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     # scene, so islands only add their bookkeeping (2-3.5 % of a Trunk push step, 8 % of a
     # Multigait gait step); converged, both give the same motion (2e-13 m).
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND
+    # Speculative contacts (module docstring).
+    spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SPECULATIVE
     world = spec.worldbody
     floor = _add_floor(world, design, scene)
     capsules: list[mujoco.MjsGeom] = []
@@ -203,7 +221,10 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         root.mass = BASE_MASS
         root.inertia = [1e-6, 1e-6, 1e-6]
         root.explicitinertial = True
-        root.add_joint(name="base", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=design.base.axis)
+        base = root.add_joint(name="base", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=design.base.axis)
+        # The velocity servo is implicit: its h·kv is inertia the contacts must meet (see
+        # the module docstring).
+        base.armature = BASE_KV * dt
 
     beams = {beam.name: beam for beam in design.beams}
     index = {beam.name: b for b, beam in enumerate(design.beams)}
@@ -270,12 +291,7 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
                 )
                 joint.stiffness[0] = k
                 joint.damping[0] = beam.damping_time * k
-                # MuJoCo solves contacts with the mass matrix alone and applies the
-                # implicit damping afterwards, so a contact sees grams of free segment
-                # and the damping then pushes back: the 4.2 g cube was thrown at m/s by
-                # slow pushes. Armature c·dt gives the contact solver the inertia the
-                # implicit step really has (scripted pusher at dt = 0.01 s: 7 % → 73 %
-                # success on 30 goals).
+                # The implicit damping as inertia the contacts meet (module docstring).
                 joint.armature = beam.damping_time * k * dt
                 for owner, d, coef in wraps:
                     tendons[dof_index[owner.name, d]].append((joint_name, coef))
@@ -351,7 +367,15 @@ class MujocoProxy(SkinnedProxy):
 
     fidelity = "proxy"
 
+    @staticmethod
+    def max_dt(design: RobotDesign, scene: Scene) -> float:
+        """The largest time step, s: twice the shortest hinge damping time. An overdamped
+        hinge relaxes toward its rest angle by dt/τ of the gap per step with its damping
+        alone; beyond dt = 2τ it overshoots by more than the gap and grows."""
+        return 2.0 * min(beam.damping_time for beam in design.beams)
+
     def __init__(self, design: RobotDesign, scene: Scene, dt: float = 0.01) -> None:
+        check_time_step(dt, self.max_dt(design, scene), "twice the shortest hinge damping time τ")
         self.design, self.scene = design, scene
         self.model = build_spec(design, scene, dt).compile()
         self.data = mujoco.MjData(self.model)
