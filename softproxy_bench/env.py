@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -12,6 +13,7 @@ from softproxy_bench import registry
 from softproxy_bench.params import apply_params, load_params_file, nominal_params, perturb
 from softproxy_bench.simulation import Fidelity, Simulation, SimulationDiverged
 from softproxy_bench.task import Task
+from softproxy_bench.watchdog import Watchdog
 
 __all__ = ["SoftRobotEnv"]
 
@@ -49,7 +51,10 @@ class SoftRobotEnv(gym.Env):
     Actions outside [-1, 1] are clipped; a NaN/inf action or one of the wrong shape raises
     ValueError. A simulation that diverges ends the episode with ``truncated=True`` and
     ``info["diverged"] = True`` (and ``info["diverged_reason"]``); the observation returned
-    is the last finite one.
+    is the last finite one. Divergence is the backend's own report or impossible physics
+    (:class:`~softproxy_bench.watchdog.Watchdog`: a body faster than the actuation can
+    drive it, a point under the floor or inside an object), checked after every step and
+    at reset (an invalid reset state raises ValueError).
 
     Info keys on every step: ``sim_time`` (s), ``is_success`` (bool), ``diverged`` (bool),
     the task's ``reward_*`` terms (they sum to the reward) and the task's own keys.
@@ -77,8 +82,10 @@ class SoftRobotEnv(gym.Env):
             task = registry.load_task(task)(**task_kwargs)
         elif task_kwargs:
             raise TypeError(f"task keywords {sorted(task_kwargs)} given with a Task instance")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite time step > 0 s, got {dt!r}")
         substeps = round(task.control_dt / dt)
-        if not dt > 0 or substeps < 1 or abs(substeps * dt - task.control_dt) > 1e-9:
+        if substeps < 1 or abs(substeps * dt - task.control_dt) > 1e-9:
             raise ValueError(
                 f"dt must be > 0 s and divide the env step {task.control_dt} s, got {dt}"
             )
@@ -104,6 +111,7 @@ class SoftRobotEnv(gym.Env):
             task.design, task.scene, dt, **(backend_options or {})
         )
         self.substeps = substeps
+        self.watchdog = Watchdog.for_model(task.design, task.scene, task.control_dt)
         self._configuration = command == "configuration" and fidelity == "fem"
         self.action_space = task.action_space("proxy" if self._configuration else fidelity)
         self.observation_space = task.observation_space()
@@ -168,6 +176,14 @@ class SoftRobotEnv(gym.Env):
         self.simulation.reset()
         self.task.reset(self.simulation, self.np_random)
         obs = self.task.observation(self.simulation)
+        # The reset state is checked as a step's: an invalid one is the configuration's
+        # fault (a goal outside the observation box, an object placed in the floor).
+        try:
+            self.watchdog.check(self.simulation, self.watchdog.start(self.simulation))
+            if not self._observation_valid(obs):
+                raise SimulationDiverged("the observation is non-finite or outside its bounds")
+        except SimulationDiverged as err:
+            raise ValueError(f"the reset state is invalid: {err}") from None
         self._last_obs = obs
         info = self._info()
         if self.params is not None:
@@ -183,8 +199,10 @@ class SoftRobotEnv(gym.Env):
         else:
             command = self.task.command(action, self.fidelity)
         self.simulation.actuate(command)
+        before = self.watchdog.start(self.simulation)
         try:
             self.simulation.step(self.substeps)
+            self.watchdog.check(self.simulation, before)
             obs = self.task.observation(self.simulation)
             if not self._observation_valid(obs):
                 raise SimulationDiverged("observation became non-finite or left its bounds")
