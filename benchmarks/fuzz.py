@@ -21,13 +21,14 @@ import gymnasium as gym
 import numpy as np
 
 from softproxy_bench import registry
-from softproxy_bench.watchdog import box_corners, box_distances, floor_heights
+from softproxy_bench.watchdog import Watchdog, box_corners, box_distances, floor_heights
 
 
 def fuzz(env_id: str, backend: str, mode: str, steps: int, reach: float) -> dict:
     env = gym.make(env_id, backend=backend)
     unwrapped = env.unwrapped
-    scene, watchdog = unwrapped.task.scene, unwrapped.watchdog
+    task = unwrapped.task
+    scene, watchdog = task.scene, Watchdog.for_model(task.design, task.scene, task.control_dt)
     rng = np.random.default_rng(0 if mode == "random" else 1)
     stats = collections.Counter()
     worst = dict(floor=0.0, inside=0.0, object_floor=0.0, object_speed=0.0)
