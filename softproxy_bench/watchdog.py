@@ -18,7 +18,16 @@ from softproxy_bench.design import RigidBox, RobotDesign, Scene
 from softproxy_bench.simulation import Simulation, SimulationDiverged
 from softproxy_bench.skeleton import Skeleton
 
-__all__ = ["PENETRATION_TOLERANCE", "SPEED_MARGIN", "Watchdog", "actuation_speed_bound"]
+__all__ = [
+    "PENETRATION_TOLERANCE",
+    "SPEED_MARGIN",
+    "Watchdog",
+    "actuation_speed_bound",
+    "box_corners",
+    "box_depth",
+    "box_distances",
+    "floor_heights",
+]
 
 # m: the deepest the robot's neutral fibre (the state points a proxy hands the FEM as
 # targets) may be under the floor or inside an object, and an object's corner under the
@@ -105,44 +114,48 @@ class Watchdog:
 
     def check(self, sim: Simulation, before: tuple[np.ndarray, dict[str, np.ndarray]]) -> None:
         """Raise SimulationDiverged naming what is impossible in ``sim``'s state, given
-        the positions ``before`` the step (:meth:`start`)."""
+        the positions ``before`` the step (:meth:`start`). Comparisons are written so that
+        NaN fails them."""
         points = sim.skeleton_points()
-        if not np.isfinite(points).all():
+        moved = points - before[0]
+        speed = math.sqrt(float((moved * moved).sum(axis=1).max())) / self.control_dt
+        if not math.isfinite(speed):
             raise SimulationDiverged("a state point became non-finite")
-        speed = float(np.sqrt(((points - before[0]) ** 2).sum(axis=1).max())) / self.control_dt
-        if speed > self.speed_limit:
+        if not speed <= self.speed_limit:
             raise SimulationDiverged(
                 f"a state point moved at {speed:.2f} m/s over the step, beyond the robot's "
                 f"actuation bound × {SPEED_MARGIN} = {self.speed_limit:.2f} m/s"
             )
         floor = self.scene.floor
         if floor is not None:
-            depth = -float(floor_heights(points, floor.point, floor.normal).min())
-            if depth > PENETRATION_TOLERANCE:
+            point, normal = np.asarray(floor.point), np.asarray(floor.normal)
+            depth = -float(floor_heights(points, point, normal).min())
+            if not depth <= PENETRATION_TOLERANCE:
                 raise SimulationDiverged(
                     f"the robot's neutral fibre is {1e3 * depth:.1f} mm under the floor "
                     f"(tolerance {1e3 * PENETRATION_TOLERANCE:.0f} mm)"
                 )
         for obj in self.scene.objects:
             pose = sim.object_pose(obj.name)
-            if not np.isfinite(pose).all():
+            shift = pose[:3] - before[1][obj.name]
+            speed = math.sqrt(float(shift @ shift)) / self.control_dt
+            if not math.isfinite(speed):
                 raise SimulationDiverged(f"object {obj.name!r} became non-finite")
-            speed = float(np.linalg.norm(pose[:3] - before[1][obj.name])) / self.control_dt
-            if speed > self.object_speed_limit:
+            if not speed <= self.object_speed_limit:
                 raise SimulationDiverged(
                     f"object {obj.name!r} moved at {speed:.2f} m/s over the step, beyond "
                     f"twice the robot's actuation bound, {self.object_speed_limit:.2f} m/s"
                 )
+            axes = _rotation(pose[3:])
             if floor is not None:
-                corners = box_corners(obj, pose)
-                depth = -float(floor_heights(corners, floor.point, floor.normal).min())
-                if depth > PENETRATION_TOLERANCE:
+                depth = box_depth(obj, pose, point, normal, axes)
+                if not depth <= PENETRATION_TOLERANCE:
                     raise SimulationDiverged(
                         f"object {obj.name!r} is {1e3 * depth:.1f} mm under the floor "
                         f"(tolerance {1e3 * PENETRATION_TOLERANCE:.0f} mm)"
                     )
-            depth = -float(box_distances(obj, pose, points).min())
-            if depth > PENETRATION_TOLERANCE:
+            depth = -float(box_distances(obj, pose, points, axes).min())
+            if not depth <= PENETRATION_TOLERANCE:
                 raise SimulationDiverged(
                     f"the robot's neutral fibre is {1e3 * depth:.1f} mm inside object "
                     f"{obj.name!r} (tolerance {1e3 * PENETRATION_TOLERANCE:.0f} mm)"
@@ -167,11 +180,15 @@ def _state_point_radii(design: RobotDesign) -> np.ndarray:
 def floor_heights(points: np.ndarray, point, normal) -> np.ndarray:
     """(N,) heights of ``points`` (N, 3) above the plane through ``point`` with unit
     ``normal``, m."""
-    return (points - np.asarray(point)) @ np.asarray(normal)
+    return (points - point) @ normal
 
 
 def _rotation(quat: np.ndarray) -> np.ndarray:
-    w, x, y, z = quat / np.linalg.norm(quat)
+    """(3, 3) rotation of the unit quaternion (w, x, y, z) ``quat``, in Python floats (numpy
+    scalars cost more than the arithmetic, at every step)."""
+    w, x, y, z = quat.tolist()
+    scale = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * scale, x * scale, y * scale, z * scale
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -188,10 +205,21 @@ def box_corners(box: RigidBox, pose: np.ndarray) -> np.ndarray:
     return pose[:3] + (signs * half) @ _rotation(pose[3:]).T
 
 
-def box_distances(box: RigidBox, pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+def box_depth(box: RigidBox, pose: np.ndarray, point, normal, axes=None) -> float:
+    """How deep the lowest corner of ``box`` at ``pose`` lies under the plane through
+    ``point`` with unit ``normal``, m (negative above it): the centre's height less the
+    box's support Σ hᵢ·|aᵢ · n| along its axes aᵢ (the columns of ``axes``, the box's
+    rotation, computed from ``pose`` when not given)."""
+    axes = _rotation(pose[3:]) if axes is None else axes
+    normal = np.asarray(normal)
+    support = float(np.abs(normal @ axes) @ np.asarray(box.size)) / 2
+    return support - float((pose[:3] - np.asarray(point)) @ normal)
+
+
+def box_distances(box: RigidBox, pose: np.ndarray, points: np.ndarray, axes=None) -> np.ndarray:
     """(N,) signed distances of ``points`` (N, 3) from the surface of ``box`` at ``pose``:
-    positive outside, negative inside, m."""
-    local = np.abs((points - pose[:3]) @ _rotation(pose[3:])) - np.asarray(box.size) / 2
-    outside = np.linalg.norm(np.maximum(local, 0.0), axis=1)
-    inside = np.minimum(local.max(axis=1), 0.0)
-    return outside + inside
+    positive outside, negative inside, m (``axes`` as for :func:`box_depth`)."""
+    axes = _rotation(pose[3:]) if axes is None else axes
+    local = np.abs((points - pose[:3]) @ axes) - np.asarray(box.size) / 2
+    outside = np.maximum(local, 0.0)
+    return np.sqrt((outside * outside).sum(axis=1)) + np.minimum(local.max(axis=1), 0.0)
