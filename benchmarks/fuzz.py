@@ -48,7 +48,7 @@ def fuzz(env_id: str, backend: str, mode: str, steps: int, reach: float) -> dict
             done += 1
             if info["diverged"]:
                 stats["diverged"] += 1
-                reasons[info["diverged_reason"].split(" at ")[0][:60]] += 1
+                reasons[info["diverged_reason"].split(" at t = ")[0]] += 1
                 break
             points = sim.skeleton_points()
             if scene.floor is not None:
