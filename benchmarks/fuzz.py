@@ -21,14 +21,14 @@ import gymnasium as gym
 import numpy as np
 
 from softproxy_bench import registry
-from softproxy_bench.watchdog import Watchdog, box_corners, box_distances, floor_heights
+from softproxy_bench.watchdog import box_corners, box_distances, floor_heights, state_point_radii
 
 
 def fuzz(env_id: str, backend: str, mode: str, steps: int, reach: float) -> dict:
     env = gym.make(env_id, backend=backend)
     unwrapped = env.unwrapped
     task = unwrapped.task
-    scene, watchdog = task.scene, Watchdog.for_model(task.design, task.scene, task.control_dt)
+    scene, radii = task.scene, state_point_radii(task.design)
     rng = np.random.default_rng(0 if mode == "random" else 1)
     stats = collections.Counter()
     worst = dict(floor=0.0, inside=0.0, object_floor=0.0, object_speed=0.0)
@@ -53,12 +53,12 @@ def fuzz(env_id: str, backend: str, mode: str, steps: int, reach: float) -> dict
             points = sim.skeleton_points()
             if scene.floor is not None:
                 heights = floor_heights(points, scene.floor.point, scene.floor.normal)
-                worst["floor"] = max(worst["floor"], float((watchdog.radii - heights).max()))
+                worst["floor"] = max(worst["floor"], float((radii - heights).max()))
             for obj in scene.objects:
                 pose = sim.object_pose(obj.name)
                 speed = np.linalg.norm(pose[:3] - before[obj.name]) / unwrapped.task.control_dt
                 worst["object_speed"] = max(worst["object_speed"], float(speed))
-                inside = float((watchdog.radii - box_distances(obj, pose, points)).max())
+                inside = float((radii - box_distances(obj, pose, points)).max())
                 worst["inside"] = max(worst["inside"], inside)
                 if scene.floor is not None:
                     corner = floor_heights(

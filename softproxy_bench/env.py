@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -11,7 +10,12 @@ import numpy as np
 
 from softproxy_bench import registry
 from softproxy_bench.params import apply_params, load_params_file, nominal_params, perturb
-from softproxy_bench.simulation import Fidelity, Simulation, SimulationDiverged
+from softproxy_bench.simulation import (
+    Fidelity,
+    Simulation,
+    SimulationDiverged,
+    check_time_step,
+)
 from softproxy_bench.task import Task
 from softproxy_bench.watchdog import Watchdog
 
@@ -82,8 +86,7 @@ class SoftRobotEnv(gym.Env):
             task = registry.load_task(task)(**task_kwargs)
         elif task_kwargs:
             raise TypeError(f"task keywords {sorted(task_kwargs)} given with a Task instance")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a finite time step > 0 s, got {dt!r}")
+        check_time_step(dt, task.control_dt, f"one env step, {task.control_dt} s")
         substeps = round(task.control_dt / dt)
         if substeps < 1 or abs(substeps * dt - task.control_dt) > 1e-9:
             raise ValueError(

@@ -27,6 +27,7 @@ __all__ = [
     "box_depth",
     "box_distances",
     "floor_heights",
+    "state_point_radii",
 ]
 
 # m: the deepest the robot's neutral fibre (the state points a proxy hands the FEM as
@@ -79,17 +80,14 @@ class Watchdog:
     """Checks a simulation's state after each env step of ``control_dt`` s.
 
     Attributes:
-        radii: (N,) the body's radius at each state point, m.
         speed_limit: the fastest a state point may move over a step, m/s (the actuation
             bound × ``SPEED_MARGIN``).
         object_speed_limit: the fastest an object may move over a step, m/s: twice the
             actuation bound (an elastic impact off an infinitely heavy pusher).
     """
 
-    design: RobotDesign
     scene: Scene
     control_dt: float
-    radii: np.ndarray
     speed_limit: float
     object_speed_limit: float
 
@@ -98,10 +96,8 @@ class Watchdog:
         g = float(np.linalg.norm(scene.gravity))
         bound = actuation_speed_bound(design, g)
         return cls(
-            design=design,
             scene=scene,
             control_dt=control_dt,
-            radii=_state_point_radii(design),
             speed_limit=SPEED_MARGIN * bound,
             object_speed_limit=2.0 * bound,
         )
@@ -162,7 +158,7 @@ class Watchdog:
                 )
 
 
-def _state_point_radii(design: RobotDesign) -> np.ndarray:
+def state_point_radii(design: RobotDesign) -> np.ndarray:
     """(N,) the capsule radius at each state point (interpolated along its beam), m."""
     skeleton = Skeleton.from_design(design)
     j, k, w = skeleton.points_along(design.n_state_points)

@@ -43,7 +43,7 @@ def _trunk_watchdog() -> Watchdog:
 
 
 def _rest(watchdog: Watchdog) -> _Frozen:
-    n = len(watchdog.radii)
+    n = trunk_design().n_state_points
     points = np.column_stack([np.linspace(0.0, 0.195, n), np.zeros(n), np.zeros(n)])
     cube = watchdog.scene.object("cube")
     return _Frozen(points, np.array([*cube.position, 1.0, 0.0, 0.0, 0.0]))
