@@ -7,6 +7,8 @@ mutating a shared default.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -450,6 +452,16 @@ class RobotDesign:
     def n_configuration(self) -> int:
         """Length of a proxy command: one curvature per bending DoF, plus the base."""
         return len(self.bending_dofs) + (self.base is not None)
+
+    def actuator_ramp_time(self) -> float:
+        """The shortest time an FEM actuator (cable stroke, cavity volume, base travel)
+        takes over its full range at its rate limit, s. A time step beyond it turns the
+        rate-limited command into a jump over the whole range."""
+        times = [cable.stroke_max / cable.rate for cable in self.cables]
+        times += [cavity.volume_max / cavity.rate for cavity in self.cavities]
+        if self.base is not None:
+            times.append((self.base.range[1] - self.base.range[0]) / self.base.rate)
+        return min(times, default=math.inf)
 
     def configuration_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(low, high, rate) of a proxy command, in its layout: curvatures ±κ_max (1/m)

@@ -67,3 +67,19 @@ def test_backend_that_cannot_build_the_design_is_refused():
     task.design = dataclasses.replace(task.design, body=None)
     with pytest.raises(ValueError, match="'fem' cannot build the Trunk design"):
         SoftRobotEnv(task, fidelity="fem")
+
+
+def test_trunk_fem_refuses_a_step_that_jumps_a_cable_over_its_stroke():
+    """The short cables pull 15 mm at 0.1 m/s: a step beyond 0.15 s would command the
+    whole stroke at once, and is refused with the limit named; a scaled rate moves it."""
+    from softproxy_bench.backends.fem.backend import FEMBackend
+    from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
+
+    design, scene = trunk_design(), trunk_scene()
+    assert FEMBackend.max_dt(design, scene) == pytest.approx(0.015 / 0.1)
+    with pytest.raises(ValueError, match=r"dt = 0.2 s exceeds .* 0.15 s: the fastest actuator"):
+        FEMBackend(design, scene, dt=0.2)
+    faster = tuple(dataclasses.replace(c, rate=2 * c.rate) for c in design.cables)
+    assert FEMBackend.max_dt(dataclasses.replace(design, cables=faster), scene) == pytest.approx(
+        0.075
+    )

@@ -28,11 +28,21 @@ class FEMBackend:
         """Whether one of the FEM models meshes the design's body."""
         return any(model.supports(design) for model in _MODELS)
 
+    @staticmethod
+    def max_dt(design: RobotDesign, scene: Scene) -> float:
+        """The largest time step the design's FEM model takes, s (its ``time_step_limit``)."""
+        return _model(design).time_step_limit(design)[0]
+
     def __new__(cls, design: RobotDesign, scene: Scene, dt: float = 0.01, **options: Any):
-        for model in _MODELS:
-            if model.supports(design):
-                return model(design, scene, dt, **options)
-        raise ValueError(
-            f"design {design.name!r}: the FEM backend meshes a TaperedCylinderBody (cables) "
-            f"or a floating SlabBody (cavities), got {type(design.body).__name__}"
-        )
+        return _model(design)(design, scene, dt, **options)
+
+
+def _model(design: RobotDesign) -> type:
+    """The FEM model class that meshes ``design``."""
+    for model in _MODELS:
+        if model.supports(design):
+            return model
+    raise ValueError(
+        f"design {design.name!r}: the FEM backend meshes a TaperedCylinderBody (cables) "
+        f"or a floating SlabBody (cavities), got {type(design.body).__name__}"
+    )

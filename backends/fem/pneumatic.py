@@ -42,7 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
-from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cavity import CavitySurface
 from .embedding import design_embeddings
@@ -73,7 +73,7 @@ class PneumaticRobot:
     Args:
         design: a floating design with a :class:`SlabBody` and cavities.
         scene: must have a floor; objects are not supported.
-        dt: time step, s, at most ``MAX_DT`` (0.03 s).
+        dt: time step, s, at most :meth:`time_step_limit` (``MAX_DT``, 0.03 s).
         resolution: mesh refinement of :func:`.slab.slab_mesh` (spacings 4 mm in plane
             and 2 mm through the thickness at 1, divided by the resolution): 3 816 nodes
             at 1, 2 680 at 0.75 (the chambers' walls are always resolved).
@@ -103,6 +103,16 @@ class PneumaticRobot:
         """Whether the design is a floating slab body (cavities optional)."""
         return isinstance(design.body, SlabBody) and design.floating
 
+    @staticmethod
+    def time_step_limit(design: RobotDesign) -> tuple[float, str]:
+        """The largest time step the model takes, s, and what sets it: ``MAX_DT``, the
+        step validated against a converged one, or the fastest cavity's ramp over its
+        full volume if shorter."""
+        ramp = design.actuator_ramp_time()
+        if ramp < MAX_DT:
+            return ramp, f"the fastest actuator's ramp over its full range ({ramp:.3g} s)"
+        return MAX_DT, f"the largest step validated against a converged one ({MAX_DT} s)"
+
     def __init__(
         self,
         design: RobotDesign,
@@ -124,11 +134,7 @@ class PneumaticRobot:
                 f"design {design.name!r}: PneumaticRobot builds a floating SlabBody, got "
                 f"{type(design.body).__name__} (floating={design.floating})"
             )
-        if not 0 < dt <= MAX_DT + 1e-12:
-            raise ValueError(
-                f"dt must be in (0, {MAX_DT}] s for the pneumatic FEM (validated up to it), "
-                f"got {dt}"
-            )
+        check_time_step(dt, *self.time_step_limit(design))
         if newton_tol is None and dt > LINEAR_MAX_DT + 1e-12:
             newton_tol = NEWTON_TOL
         if newton_tol is not None and not newton_tol > 0:

@@ -25,7 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene, TaperedCylinderBody
-from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cables import EmbeddedCable
 from .contact import (
@@ -57,7 +57,7 @@ class FEMRobot:
     Args:
         design: the robot; ``design.body`` gives the meshed geometry.
         scene: floor, objects, gravity.
-        dt: time step, s.
+        dt: time step, s, at most :meth:`time_step_limit` (0.15 s on the Trunk).
         resolution, aspect: mesh parameters of :meth:`TetMesh.tapered_cylinder`. The
             default (2, 1.0) gives the Trunk 912 nodes; near-cubic tets bend far better
             than the mesher's elongated default (3, 3.0), 888 nodes: static tip sag
@@ -83,6 +83,15 @@ class FEMRobot:
         """Whether the mesher knows the design's body (a tapered cylinder)."""
         return isinstance(design.body, TaperedCylinderBody)
 
+    @staticmethod
+    def time_step_limit(design: RobotDesign) -> tuple[float, str]:
+        """The largest time step the model takes, s, and what sets it: the fastest
+        actuator's ramp over its full range (the short cables' 15 mm at 0.1 m/s on the
+        Trunk). Implicit Euler is stable beyond it, but the rate-limited command would
+        jump its whole range in one step."""
+        ramp = design.actuator_ramp_time()
+        return ramp, f"the fastest actuator's ramp over its full range ({ramp:.3g} s)"
+
     def __init__(
         self,
         design: RobotDesign,
@@ -102,6 +111,7 @@ class FEMRobot:
                 f"design {design.name!r}: the FEM backend meshes a TaperedCylinderBody, "
                 f"got {type(design.body).__name__}"
             )
+        check_time_step(dt, *self.time_step_limit(design))
         self.design, self.scene = design, scene
         self._options = dict(
             resolution=resolution,
