@@ -159,7 +159,7 @@ def test_nodes_the_prediction_misses_are_kept_above_the_floor():
 
 def test_a_step_beyond_the_validated_range_is_refused():
     task = WalkForward()
-    with pytest.raises(ValueError, match=r"dt = 0.04 s exceeds .* 0.03 s: the largest step validated"):
+    with pytest.raises(ValueError, match=r"dt = 0.04 s exceeds .* 0.03 s: the largest step"):
         PneumaticRobot(task.design, task.scene, dt=0.04, resolution=RESOLUTION)
     with pytest.raises(ValueError, match="newton_tol must be > 0"):
         PneumaticRobot(task.design, task.scene, dt=0.03, resolution=RESOLUTION, newton_tol=0.0)
