@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 
 import gymnasium as gym
@@ -11,7 +12,7 @@ import pybullet
 import pytest
 from analytical import ARC_CASES, arc
 from softproxy_bench.backends.mujoco import MujocoProxy
-from softproxy_bench.backends.pybullet import PybulletParams, PybulletProxy
+from softproxy_bench.backends.pybullet import PybulletParams, PybulletProxy, time_step_limit
 from softproxy_bench.tasks.multigait import GAIT, WalkForward, multigait_design, multigait_scene
 from softproxy_bench.tasks.trunk import LENGTH, trunk_design, trunk_scene
 
@@ -456,3 +457,24 @@ def test_mass_centre_agrees_with_mujoco(env_id, action):
     motion = np.abs(moved_m - rest_m).max()
     assert motion > 1e-3
     assert np.abs(moved_m - moved_b).max() < 0.05 * motion
+
+
+def test_time_step_limits_follow_the_parameters():
+    """The largest dt is the tightest of the fastest ramp and, on a floating design's soft
+    floor, the step whose sink ρ·g·h·max(τ, h) reaches the smallest frame radius; each
+    moves with its parameter, and a dt beyond it is refused naming it."""
+    trunk = trunk_design()
+    low, high, rate = trunk.configuration_limits()
+    limit, reason = time_step_limit(trunk, trunk_scene())
+    assert limit == pytest.approx(np.min((high - low) / rate)) and "ramp" in reason
+    walker, scene = multigait_design(), multigait_scene()
+    radius = min(r for b in walker.beams for r in (b.radius_start, b.radius_end))
+    params = PybulletParams()
+    g = np.linalg.norm(scene.gravity)
+    limit, reason = time_step_limit(walker, scene, params)
+    sink = params.contact_softness * g * limit * max(params.contact_time, limit)
+    assert sink == pytest.approx(radius) and "sink" in reason
+    softer = dataclasses.replace(params, contact_softness=2 * params.contact_softness)
+    assert time_step_limit(walker, scene, softer)[0] < limit
+    with pytest.raises(ValueError, match=r"dt = 0.6 s exceeds .*: a soft contact's sink"):
+        PybulletProxy(walker, scene, dt=0.6)

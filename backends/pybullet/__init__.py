@@ -1,5 +1,10 @@
 """pybullet proxy backend: the beam skeleton as a multibody built with ``createMultiBody``."""
 
-from softproxy_bench.backends.pybullet.simulation import PybulletParams, PybulletProxy, build
+from softproxy_bench.backends.pybullet.simulation import (
+    PybulletParams,
+    PybulletProxy,
+    build,
+    time_step_limit,
+)
 
-__all__ = ["PybulletParams", "PybulletProxy", "build"]
+__all__ = ["PybulletParams", "PybulletProxy", "build", "time_step_limit"]

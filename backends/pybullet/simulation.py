@@ -112,7 +112,7 @@ from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.optimize import nnls as _nnls
 
 from softproxy_bench.design import Beam, RobotDesign, Scene
-from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, orthonormal_frame
 
 
@@ -146,7 +146,7 @@ def _connect() -> int:
         return pybullet.connect(pybullet.DIRECT)
 
 
-__all__ = ["PybulletParams", "PybulletProxy", "build"]
+__all__ = ["PybulletParams", "PybulletProxy", "build", "time_step_limit"]
 
 # Bound once: the step loop calls these 30 times per env step.
 _joint_states = pybullet.getJointStates
@@ -220,6 +220,46 @@ def armature(design: RobotDesign, params: PybulletParams) -> float:
     floating design, whose free base would carry every link's armature as rotational
     inertia too (the Multigait's: 30–300× its own), which no joint term stands for."""
     return 0.0 if design.floating else params.contact_armature
+
+
+def time_step_limit(
+    design: RobotDesign, scene: Scene, params: PybulletParams | None = None
+) -> tuple[float, str]:
+    """The largest time step dt the proxy takes, s, and what sets it: the tightest of
+
+    - the fastest ramp (a DoF's full range over its rate, 2κ_max/κ̇, or the base's range
+      over its speed): the command is rate-limited per step, a longer step makes it a jump;
+    - a floating design's soft floor contacts (solved with the springs, ρ > 0): the engine
+      step h at which the sink ρ·g·h·max(contact_time, h) under the body's own weight
+      reaches the smallest frame radius (the neutral fibre at the floor);
+    - with θ < 1, twice the shortest hinge damping time (the stiffness explicit, as
+      MuJoCo's ``implicitfast``); θ = 1 is stable at any step.
+
+    pybullet's own contact solver (a clamped design's capsules) has no time constant to
+    derive a limit from; the env's watchdog flags the penetration it lets through.
+    """
+    params = PybulletParams() if params is None else params
+    low, high, rate = design.configuration_limits()
+    ramp = float(np.min((high - low) / rate))
+    limits = [(ramp, f"the fastest ramp, a DoF's full range at its rate ({ramp:.3g} s)")]
+    steps, rho = params.substeps, params.contact_softness
+    g = float(np.linalg.norm(scene.gravity))
+    if design.floating and scene.floor is not None and rho > 0 and g > 0:
+        radii = [r for beam in design.beams for r in (beam.radius_start, beam.radius_end)]
+        r, tau = min(radii), params.contact_time
+        # ρ g h max(τ, h) = r: h = r / (ρ g τ) while that is under τ, else √(r / (ρ g)).
+        h = r / (rho * g * tau) if r / (rho * g * tau) <= tau else math.sqrt(r / (rho * g))
+        limits.append(
+            (
+                steps * h,
+                f"a soft contact's sink ρ·g·h·max(contact_time, h) under the body's weight "
+                f"(ρ = {rho:.3g}) reaching the smallest radius, {r * 1e3:.3g} mm",
+            )
+        )
+    if params.implicit_stiffness < 1:
+        tau = min(beam.damping_time for beam in design.beams)
+        limits.append((2 * steps * tau, "twice the shortest hinge damping time (θ < 1)"))
+    return min(limits)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -724,11 +764,16 @@ class PybulletProxy(SkinnedProxy):
 
     Args:
         design, scene: what to build.
-        dt: simulation time step, s.
+        dt: simulation time step, s, at most :func:`time_step_limit`.
         params: the backend's proxy parameters (:class:`PybulletParams`).
     """
 
     fidelity = "proxy"
+
+    @staticmethod
+    def max_dt(design: RobotDesign, scene: Scene, params: PybulletParams | None = None) -> float:
+        """The largest time step the proxy takes, s (:func:`time_step_limit`)."""
+        return time_step_limit(design, scene, params)[0]
 
     @staticmethod
     def supports(design: RobotDesign) -> bool:
@@ -745,8 +790,9 @@ class PybulletProxy(SkinnedProxy):
         *,
         params: PybulletParams | None = None,
     ) -> None:
-        self.design, self.scene = design, scene
         self.params = PybulletParams() if params is None else params
+        check_time_step(dt, *time_step_limit(design, scene, self.params))
+        self.design, self.scene = design, scene
         self._dt = float(dt)
         self._client = -1
         self._init_skeleton(design)
