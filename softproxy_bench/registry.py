@@ -35,6 +35,7 @@ __all__ = [
     "refresh",
     "register_envs",
     "tasks",
+    "transfer_ids",
 ]
 
 BACKEND_GROUP = "softproxy_bench.backends"
@@ -186,8 +187,31 @@ def env_ids() -> dict[str, tuple[str, Fidelity]]:
     return ids
 
 
+def transfer_ids() -> dict[str, str]:
+    """Every transfer ID, ``{Robot}-Transfer-v0``, mapped to its task name: the tasks whose
+    default FEM backend has an inverse model for the design (``supports_inverse``)."""
+    ids = {}
+    for task_name in sorted(tasks()):
+        design = task_design(task_name)
+        if not backend_names("fem", design):
+            continue
+        backend = load_backend(DEFAULT_BACKENDS["fem"], "fem")
+        if getattr(backend, "supports_inverse", lambda design: False)(design):
+            ids[f"{load_task(task_name).robot}-Transfer-v0"] = task_name
+    return ids
+
+
 def register_envs() -> None:
     """Register (or re-register) every ID with Gymnasium."""
+    for id_, task_name in transfer_ids().items():
+        if id_ in gym.registry:
+            del gym.registry[id_]
+        gym.register(
+            id=id_,
+            entry_point="softproxy_bench.transfer:TransferEnv",
+            kwargs={"task": task_name},
+            max_episode_steps=load_task(task_name).max_episode_steps,
+        )
     for id_, (task_name, fidelity) in env_ids().items():
         task_cls = load_task(task_name)
         if id_ in gym.registry:

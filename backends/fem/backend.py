@@ -29,6 +29,11 @@ class FEMBackend:
         return any(model.supports(design) for model in _MODELS)
 
     @staticmethod
+    def supports_inverse(design: RobotDesign) -> bool:
+        """Whether the design's FEM model has an inverse model (``step_inverse``)."""
+        return hasattr(_model(design), "step_inverse")
+
+    @staticmethod
     def max_dt(design: RobotDesign, scene: Scene) -> float:
         """The largest time step the design's FEM model takes, s (its ``time_step_limit``)."""
         return _model(design).time_step_limit(design)[0]

@@ -43,6 +43,7 @@ __all__ = [
     "add_body_floor_contacts",
     "add_floor_contacts",
     "add_node_body_contacts",
+    "by_tag",
     "compliance",
     "solve_constraints",
     "solve_pgs",
@@ -439,6 +440,15 @@ def compliance(
     return W, Y
 
 
+def by_tag(rows: ConstraintSet, impulses: dict | None) -> np.ndarray:
+    """(m,) the impulses of ``rows`` from a dict by block tag, zero for blocks it lacks."""
+    out = np.zeros(rows.n_rows)
+    for (start, size, _), tag in zip(rows.blocks, rows.tags, strict=True):
+        if impulses and tag in impulses:
+            out[start : start + size] = impulses[tag]
+    return out
+
+
 def solve_constraints(
     system: StepSystem,
     rows: ConstraintSet,
@@ -463,17 +473,9 @@ def solve_constraints(
         zero = np.zeros((n_nodes, 3))
         return ConstraintSolution(zero, np.zeros(rows.n_rigid_dofs), None, None, zero.copy())
     W, Y = compliance(system, rows, bodies, motions)
-
-    def by_tag(impulses: dict | None) -> np.ndarray:
-        out = np.zeros(rows.n_rows)
-        for (start, size, _), tag in zip(rows.blocks, rows.tags, strict=True):
-            if impulses and tag in impulses:
-                out[start : start + size] = impulses[tag]
-        return out
-
-    previous = by_tag(applied)
+    previous = by_tag(rows, applied)
     q = np.asarray(rows.free_values) - W @ previous
-    initial = by_tag(warm_start) if applied is None else previous
+    initial = by_tag(rows, warm_start) if applied is None else previous
     result = solve_pgs(W, q, rows.blocks, tol=tol, initial=initial)
     if warm_start is not None:
         warm_start.clear()

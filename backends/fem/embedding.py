@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from softproxy_bench.design import RobotDesign
 from softproxy_bench.skeleton import Skeleton
@@ -36,6 +37,17 @@ class Embedding:
     def __call__(self, positions: np.ndarray) -> np.ndarray:
         """(M, 3) the points for node positions (N, 3), m."""
         return np.einsum("kj,kjd->kd", self.weights, positions[self.nodes])
+
+    def matrix(self, n_nodes: int) -> sp.csr_array:
+        """(3M, 3N) the same map on flattened coordinates: points = matrix @ positions."""
+        m = len(self.nodes)
+        rows = 3 * np.arange(m)[:, None, None] + np.arange(3)[None, None, :]
+        cols = 3 * self.nodes[:, :, None] + np.arange(3)[None, None, :]
+        values = np.broadcast_to(self.weights[:, :, None], cols.shape)
+        rows = np.broadcast_to(rows, cols.shape)
+        return sp.csr_array(
+            (values.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * m, 3 * n_nodes)
+        )
 
 
 def design_embeddings(mesh: TetMesh, design: RobotDesign) -> tuple[Embedding, Embedding]:

@@ -20,11 +20,13 @@ end-of-step positions.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene, TaperedCylinderBody
+from softproxy_bench.inverse import InverseProblem
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cables import EmbeddedCable
@@ -33,7 +35,10 @@ from .contact import (
     add_body_floor_contacts,
     add_floor_contacts,
     add_node_body_contacts,
+    by_tag,
+    compliance,
     solve_constraints,
+    solve_pgs,
 )
 from .embedding import design_embeddings
 from .mesh import TetMesh
@@ -181,6 +186,11 @@ class FEMRobot:
         self._target = np.clip(command, self._low, self._high)
 
     @property
+    def actuation(self) -> np.ndarray:
+        """(C + 1,) the commanded cable strokes and base position this step, m."""
+        return self._commanded.copy()
+
+    @property
     def strokes(self) -> np.ndarray:
         """(C,) commanded cable strokes this step, m."""
         return self._commanded[:-1].copy()
@@ -197,14 +207,18 @@ class FEMRobot:
         except FEMDiverged as err:
             raise SimulationDiverged(str(err)) from err
 
-    def _gather(self, x: np.ndarray, v: np.ndarray, motions: list) -> ConstraintSet:
-        """Cable and contact rows linearized at FEM state (x, v) and body ``motions``."""
+    def _gather(
+        self, x: np.ndarray, v: np.ndarray, motions: list, every_cable: bool = False
+    ) -> ConstraintSet:
+        """Cable and contact rows linearized at FEM state (x, v) and body ``motions``:
+        the cables near taut or pulling (all of them with ``every_cable``), first and in
+        order, then the contacts."""
         h = self.dt
         bodies = list(self.bodies.values())
         rows = ConstraintSet(3 * self.mesh.n_nodes, 6 * len(bodies))
         for c, cable in enumerate(self.cables):
             q = cable.rest_length - self._commanded[c] - cable.length(x)
-            if q < self.margin or self.cable_tensions[c] > 0:
+            if every_cable or q < self.margin or self.cable_tensions[c] > 0:
                 dofs, values = cable.gradient(x)
                 rows.add_unilateral(q, fem=(dofs, -values), tag=("cable", c))
         floor = self.scene.floor
@@ -227,7 +241,92 @@ class FEMRobot:
                 worst = max(worst, abs(actual - result.values[start]))
         return worst
 
-    def _substep(self) -> None:
+    def step_inverse(self, solve: Callable[[InverseProblem], np.ndarray]) -> InverseProblem:
+        """One step of dt whose cable strokes come from an inverse model.
+
+        The base ramps toward its commanded target as in :meth:`step`; then ``solve``
+        receives the step's :class:`InverseProblem` (effectors: the skeleton state
+        points; actuators: the cables, displacement = stroke) and returns the cables'
+        displacements, m, which become their strokes, clipped to the step's window. The
+        step then ends as a forward one, its contacts solved again with those strokes.
+
+        Returns:
+            The problem that was solved.
+        """
+        problems: list[InverseProblem] = []
+
+        def strokes(system, x, v, motions) -> np.ndarray:
+            problem = self._inverse_problem(system, x, v, motions)
+            problems.append(problem)
+            return np.clip(solve(problem), *problem.displacement_bounds.T)
+
+        try:
+            self._substep(strokes)
+        except FEMDiverged as err:
+            raise SimulationDiverged(str(err)) from err
+        return problems[0]
+
+    def _inverse_problem(self, system, x: np.ndarray, v: np.ndarray, motions) -> InverseProblem:
+        """The step's linearized inverse problem (:class:`InverseProblem`), from its own
+        factorization.
+
+        First the step is solved forward with the cables held at their strokes (every
+        cable's row and the contacts, at the free end-of-step state). The problem is then
+        linearized again at the state that reaches, as the forward step's second pass
+        does: at the free state, where no cable holds the bent body, a cable's path is
+        millimetres from where it ends (a linearization there missed a held pose by
+        0.2–0.4 mm a step). The contacts stay at their held impulses; the efforts are
+        increments on the held cables' (bounded below by minus them).
+        """
+        h, n_cables = self.dt, len(self.cables)
+        bodies = list(self.bodies.values())
+        rows = self._gather(x, v, motions, every_cable=True)
+        W, Y = compliance(system, rows, bodies, motions)
+        held = solve_pgs(
+            W,
+            np.asarray(rows.free_values),
+            rows.blocks,
+            tol=self.pgs_tol,
+            initial=by_tag(rows, self._warm_start),
+        ).impulses
+        dv = np.zeros(x.size)
+        dv[system.free_dofs] = Y @ held
+        dv = dv.reshape(-1, 3)
+        d_rigid = rows.rigid_jacobian().T @ held
+        x, v = x + h * dv, v + dv
+        motions = [
+            body.apply_impulse(motion, d_rigid[6 * b : 6 * b + 6], h)
+            for b, (body, motion) in enumerate(zip(bodies, motions, strict=True))
+        ]
+        cable = np.arange(n_cables)  # _gather puts every cable's row first, in order
+        cable_rows = ConstraintSet(rows.n_fem_dofs, rows.n_rigid_dofs)
+        for c in cable:
+            dofs, values = self.cables[c].gradient(x)
+            q = self.cables[c].rest_length - self._commanded[c] - self.cables[c].length(x)
+            cable_rows.add_unilateral(q, fem=(dofs, -values))
+        W_aa, Y_a = compliance(system, cable_rows, [], [])
+        effectors = self._state_map.matrix(self.mesh.n_nodes)[:, system.free_dofs]
+        strokes = self._commanded[:n_cables]
+        window = np.stack(
+            [
+                np.maximum(self._low[:n_cables], strokes - self._rate[:n_cables] * h),
+                np.minimum(self._high[:n_cables], strokes + self._rate[:n_cables] * h),
+            ],
+            axis=1,
+        )
+        # A cable row's value is ℓ₀ − s − ℓ: its displacement (shortening ℓ₀ − ℓ) is s plus it.
+        free = strokes + np.asarray(cable_rows.free_values)
+        effort_low = -held[cable]
+        return InverseProblem(
+            effector_free=self._state_map(x),
+            effector_response=h * (effectors @ Y_a),
+            actuator_free=free,
+            actuator_response=W_aa,
+            displacement_bounds=window,
+            effort_bounds=np.stack([effort_low, np.full(n_cables, np.inf)], axis=1),
+        )
+
+    def _substep(self, inverse: Callable | None = None) -> None:
         h = self.dt
         self._commanded += np.clip(self._target - self._commanded, -self._rate * h, self._rate * h)
         offset = self._commanded[-1] * np.asarray(self.design.base.axis, dtype=float)
@@ -236,6 +335,10 @@ class FEMRobot:
         x, v = system.free_positions, system.free_velocities
         bodies = list(self.bodies.values())
         motions = [body.free_motion(h) for body in bodies]
+        if inverse is not None:
+            n_cables = len(self.cables)
+            self._commanded[:n_cables] = inverse(system, x, v, motions)
+            self._target[:n_cables] = self._commanded[:n_cables]
         velocity_change = np.zeros((self.mesh.n_nodes, 3))
         rigid_impulse = np.zeros(6 * len(bodies))
         applied: dict | None = None

@@ -1,0 +1,180 @@
+"""Transfer: a proxy's strategy drives the FEM through the closed-loop inverse QP.
+
+:class:`TransferEnv` runs a proxy env and its task's FEM env in lockstep, dt by dt. The
+policy acts on the proxy exactly as it learned to; at every FEM step the proxy's skeleton
+state points, corrected by the gain Kp toward where the FEM lags, are the effector targets
+of the FEM's inverse QP (:mod:`softproxy_bench.inverse`):
+
+    target = p_proxy + Kp (p_proxy − p_FEM)
+
+The base slide is kinematic on both models (a prescribed position), so the proxy's base
+command is passed to the FEM as it is; the QP sets the cables. Every ``realign_every``
+env steps the proxy's objects are moved onto the FEM's (realignment), and observations
+come from the proxy so realigned. Reward, success and the task's ``info`` keys are the
+FEM's.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+from softproxy_bench.env import SoftRobotEnv
+from softproxy_bench.inverse import QP_SOLVERS, InverseProblem, solve_inverse
+from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.task import check_integer, check_number
+
+__all__ = ["InverseModel", "TransferEnv"]
+
+
+@runtime_checkable
+class InverseModel(Protocol):
+    """An FEM model that can take a step whose actuation an inverse model picks."""
+
+    def step_inverse(self, solve: Any) -> InverseProblem:
+        """One step of dt: ``solve(problem)`` returns the actuators' displacements, m."""
+
+    @property
+    def actuation(self) -> np.ndarray:
+        """The commanded actuation this step, in the model's command layout."""
+
+
+class TransferEnv(gym.Env):
+    """A proxy env whose strategy is carried out on the FEM (module docstring).
+
+    Reached through ``gymnasium.make("{Robot}-Transfer-v0", **kwargs)``.
+
+    Arguments:
+        task: task name (entry point of ``softproxy_bench.tasks``).
+        backend: the proxy's backend; None for the default (``mujoco``).
+        kp: correction gain Kp toward the FEM's lag, ≥ 0 (the authors' Trunk: 0.3).
+        realign_every: env steps between realignments, ≥ 1.
+        epsilon: the QP's effort regularization ε, ≥ 0 (:func:`solve_inverse`).
+        solver: the QP solver, one of :data:`~softproxy_bench.inverse.QP_SOLVERS`.
+        dt: the time step of both models, s.
+        params, param_noise, noise_seed: the proxy's parameters (as ``SoftRobotEnv``).
+        fem_options: keywords of the FEM backend (a mesh ``resolution``, say).
+        **task_kwargs: passed to both task instances (the same goals for the same seed).
+
+    Info keys: the FEM env's (``is_success``, the task's keys, ``reward_*``), then
+    ``proxy_``-prefixed copies of the proxy's task keys and success, ``tracking_error``
+    (mean distance of the FEM's state points to the proxy's at the env step's end, m),
+    ``actuation`` (the FEM's commanded actuation at its end: cable strokes, then the base,
+    m), ``qp_status`` (the worst status over the step's QPs: ``optimal`` < ``relaxed`` <
+    ``failed``) and ``qp_time`` (the QPs' wall time over the env step, s).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    _STATUS_ORDER: ClassVar[tuple[str, ...]] = ("optimal", "relaxed", "failed")
+
+    def __init__(
+        self,
+        task: str = "trunk",
+        backend: str | None = None,
+        kp: float = 0.3,
+        realign_every: int = 1,
+        epsilon: float = 1e-3,
+        solver: str = "piqp",
+        dt: float = 0.01,
+        params: Any = None,
+        param_noise: float = 0.0,
+        noise_seed: int | None = None,
+        fem_options: dict[str, Any] | None = None,
+        **task_kwargs: Any,
+    ) -> None:
+        self.kp = check_number("kp", kp, low=0.0)
+        self.realign_every = check_integer("realign_every", realign_every, 1)
+        self.epsilon = check_number("epsilon", epsilon, low=0.0)
+        if solver not in QP_SOLVERS:
+            raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
+        self.solver = solver
+        self.proxy = SoftRobotEnv(
+            task,
+            "proxy",
+            backend=backend,
+            dt=dt,
+            params=params,
+            param_noise=param_noise,
+            noise_seed=noise_seed,
+            **task_kwargs,
+        )
+        self.fem = SoftRobotEnv(
+            task, "fem", dt=dt, backend_options=fem_options, command="configuration", **task_kwargs
+        )
+        if not isinstance(self.fem.simulation, InverseModel):
+            raise ValueError(
+                f"the {self.fem.task.robot} FEM model ({type(self.fem.simulation).__name__}) "
+                f"has no inverse model (step_inverse)"
+            )
+        self.action_space = self.proxy.action_space
+        self.observation_space = self.proxy.observation_space
+        self._steps = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        obs, proxy_info = self.proxy.reset(seed=seed, options=options)
+        _, info = self.fem.reset(seed=seed, options=options)
+        self._steps = 0
+        return obs, self._merge(info, proxy_info)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        proxy, fem = self.proxy, self.fem
+        action = proxy._validate(action)
+        proxy.simulation.actuate(proxy.task.command(action, "proxy"))
+        # The FEM's base follows the proxy's; its cables are the QP's at every step.
+        fem.simulation.actuate(fem.task.configuration_command(action))
+        before = (proxy.watchdog.start(proxy.simulation), fem.watchdog.start(fem.simulation))
+        statuses, qp_time = [], 0.0
+
+        def solve(problem: InverseProblem) -> np.ndarray:
+            nonlocal qp_time
+            p_proxy = proxy.simulation.skeleton_points()
+            p_fem = fem.simulation.skeleton_points()
+            targets = p_proxy + self.kp * (p_proxy - p_fem)
+            solution = solve_inverse(problem, targets, self.solver, self.epsilon)
+            statuses.append(solution.status)
+            qp_time += solution.solve_time
+            return solution.displacements
+
+        try:
+            for _ in range(proxy.substeps):
+                proxy.simulation.step(1)
+                fem.simulation.step_inverse(solve)
+            proxy.watchdog.check(proxy.simulation, before[0])
+            fem.watchdog.check(fem.simulation, before[1])
+        except SimulationDiverged as err:
+            info = {"sim_time": fem.simulation.time, "is_success": False, "diverged": True}
+            info["diverged_reason"] = str(err)
+            return proxy._last_obs.copy(), 0.0, False, True, info
+        self._steps += 1
+        if self._steps % self.realign_every == 0:
+            for obj in proxy.task.scene.objects:
+                proxy.simulation.set_object_pose(obj.name, fem.simulation.object_pose(obj.name))
+        obs = proxy.task.observation(proxy.simulation)
+        proxy_terms = proxy.task.reward_terms(proxy.simulation)
+        terms = fem.task.reward_terms(fem.simulation)
+        info = self._merge(fem._info(), {**proxy._info(), **proxy_terms})
+        info.update(terms)
+        info["qp_status"] = max(statuses, key=self._STATUS_ORDER.index)
+        info["qp_time"] = qp_time
+        proxy._last_obs = obs
+        return obs, float(sum(terms.values())), info["is_success"], False, info
+
+    def _merge(self, info: dict[str, Any], proxy_info: dict[str, Any]) -> dict[str, Any]:
+        """The FEM's info with the proxy's keys prefixed, the tracking error and actuation."""
+        merged = dict(info)
+        for key, value in proxy_info.items():
+            if key not in ("sim_time", "diverged", "params"):
+                merged[f"proxy_{key}"] = value
+        gap = self.fem.simulation.skeleton_points() - self.proxy.simulation.skeleton_points()
+        merged["tracking_error"] = float(np.linalg.norm(gap, axis=1).mean())
+        merged["actuation"] = self.fem.simulation.actuation
+        return merged
+
+    def close(self) -> None:
+        self.proxy.close()
+        self.fem.close()
