@@ -130,8 +130,7 @@ def solve_inverse(
     targets = np.asarray(targets, dtype=float)
     if targets.shape != problem.effector_free.shape or not np.isfinite(targets).all():
         raise ValueError(
-            f"targets must be finite with shape {problem.effector_free.shape}, got "
-            f"{targets.shape}"
+            f"targets must be finite with shape {problem.effector_free.shape}, got {targets.shape}"
         )
     qp, c = _qp(problem, targets, epsilon)
     start = time.perf_counter()
