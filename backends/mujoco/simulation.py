@@ -23,10 +23,13 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
   feed-forward servo following the rate-limited ramp.
 - Contacts are explicit geom pairs, so the chain never meets itself: capsules meet the
   objects (free bodies, after the robot in the tree); the floor meets the objects and a
-  sphere at every frame (the capsules' end caps, each once). They are speculative (as
-  PhysX's): pairs closer than ``APPROACH_SPEED`` · dt are in the constraint problem with
-  their reference at contact, so a body approaching at up to that speed is stopped at
-  the surface instead of a step inside it, and nearly hard (impedance ``CONTACT_IMPEDANCE``).
+  sphere at every frame (the capsules' end caps, each once). They are speculative
+  (MuJoCo 4's ``mjENBL_SPECULATIVE``: a pair that would touch within the step, found by
+  conservative advancement, enters the constraint problem with a distance that lands it on
+  the surface, so a soft contact found only once touching no longer lets a body sink
+  v·dt, 20 mm at 1.5 m/s and dt = 0.01 s), and nearly hard (impedance
+  ``CONTACT_IMPEDANCE``), where the robot is anchored at its base; a floating robot keeps
+  MuJoCo's defaults.
 """
 
 from __future__ import annotations
@@ -43,13 +46,13 @@ __all__ = ["MujocoProxy", "build_spec"]
 BASE_KP = 2000.0  # N/m, base position servo
 BASE_KV = 100.0  # N·s/m, base velocity servo (implicit, any value is stable)
 BASE_MASS = 0.01  # kg, the base plate
-# m/s: the fastest approach a contact anticipates within one step: the FEM Trunk's tip moves
-# at up to 1.8 m/s under random and bang-bang actions. A soft contact detected only once
-# touching let a body sink v·dt into the floor (20 mm at 1.5 m/s and dt = 0.01 s).
-APPROACH_SPEED = 2.0
-# Contact impedance d (solimp's dmin = dmax): a contact yields (1 − d) of the acceleration
-# pressing into it; MuJoCo's 0.9–0.95 let a fully bent trunk rest 6.6 mm inside the floor,
-# 0.99 lets it rest 1.5 mm inside.
+# Contact impedance d (solimp's dmin = dmax) of a robot anchored at its base: a contact
+# yields (1 − d) of the acceleration pressing into it; MuJoCo's 0.9–0.95 let a fully bent
+# trunk rest 6.6 mm inside the floor, 0.99 lets it rest 1.5 mm inside. An anchored robot
+# presses with its actuation's force; a floating one only with its weight, and keeps
+# MuJoCo's defaults (and no speculative contacts): on the Multigait, 0.99 and speculative
+# contacts sank the fuzzed body's surface 1.6 mm under the floor against 0.5 mm, and
+# doubled its Newton iterations (1.9 against 1.0 a step).
 CONTACT_IMPEDANCE = 0.99
 MAX_POSITION = 10.0  # m: a state point farther than this from the origin has diverged
 # Newton's termination tolerance (scaled improvement and gradient). Its iterations are spent
@@ -175,9 +178,10 @@ def _add_objects(world: mujoco.MjsBody, scene: Scene) -> list[mujoco.MjsGeom]:
     return geoms
 
 
-def _add_contact_pairs(spec, floor, objects, capsules, spheres) -> None:
+def _add_contact_pairs(spec, floor, objects, capsules, spheres, impedance: float | None) -> None:
     """Every contact of the model as an explicit pair: floor–sphere, floor–object,
-    object–object and capsule–object; no other geoms ever meet.
+    object–object and capsule–object; no other geoms ever meet. ``impedance`` sets each
+    pair's solimp d (None: MuJoCo's default).
 
     Explicit pairs skip MuJoCo's broad phase (the bodies' bounding-box sweep) and give the
     same contacts: each pair mixes its geoms' friction and condim as a dynamic contact
@@ -191,7 +195,8 @@ def _add_contact_pairs(spec, floor, objects, capsules, spheres) -> None:
         slide, spin, roll = np.maximum(a.friction, b.friction)
         pair.friction = [slide, slide, spin, roll, roll]
         pair.condim = max(a.condim, b.condim)
-        pair.solimp[:2] = CONTACT_IMPEDANCE
+        if impedance is not None:
+            pair.solimp[:2] = impedance
     for geom in spec.geoms:
         geom.contype = geom.conaffinity = 0
 
@@ -208,8 +213,9 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     # scene, so islands only add their bookkeeping (2-3.5 % of a Trunk push step, 8 % of a
     # Multigait gait step); converged, both give the same motion (2e-13 m).
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND
-    # Speculative contacts (module docstring).
-    spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SPECULATIVE
+    if not design.floating:
+        # Speculative contacts (module docstring), for a robot anchored at its base only.
+        spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SPECULATIVE
     world = spec.worldbody
     floor = _add_floor(world, design, scene)
     capsules: list[mujoco.MjsGeom] = []
@@ -332,7 +338,8 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         tip_body[beam.name] = body
 
     objects = _add_objects(world, scene)
-    _add_contact_pairs(spec, floor, objects, capsules, spheres)
+    impedance = None if design.floating else CONTACT_IMPEDANCE
+    _add_contact_pairs(spec, floor, objects, capsules, spheres, impedance)
     for (beam, dof), wraps, n in zip(
         design.bending_dofs, tendons, range(len(tendons)), strict=True
     ):
