@@ -27,6 +27,7 @@ import numpy as np
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
 from softproxy_bench import registry
+from softproxy_bench.transfer import closed_loop_episode, open_loop_episode, proxy_episode
 
 PROXY_ID, FEM_ID, TRANSFER_ID = "Trunk-Proxy-v0", "Trunk-FEM-v0", "Trunk-Transfer-v0"
 
@@ -34,65 +35,6 @@ PROXY_ID, FEM_ID, TRANSFER_ID = "Trunk-Proxy-v0", "Trunk-FEM-v0", "Trunk-Transfe
 def policy_for(name: str, env: gym.Env):
     agent = registry.load_agent("scripted" if name == "scripted" else "sb3-ppo")
     return agent.policy(env)
-
-
-def proxy_episode(policy, seed: int) -> dict:
-    env = gym.make(PROXY_ID)
-    obs, info = env.reset(seed=seed)
-    if hasattr(policy, "reset"):
-        policy.reset(seed)
-    actions, done = [], False
-    while not done:
-        action = policy(obs)
-        actions.append(np.asarray(action, dtype=np.float32))
-        obs, _, terminated, truncated, info = env.step(action)
-        done = terminated or truncated
-    env.close()
-    return {
-        "distance": info.get("distance", np.nan),
-        "success": info["is_success"],
-        "actions": actions,
-    }
-
-
-def open_loop(actions, seed: int) -> dict:
-    env = gym.make(FEM_ID, command="configuration")
-    env.reset(seed=seed)
-    for action in actions:
-        _, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
-            break
-    env.close()
-    return {"distance": info.get("distance", np.nan), "success": info["is_success"]}
-
-
-def closed_loop(policy, seed: int, kp: float, realign_every: int) -> dict:
-    env = gym.make(TRANSFER_ID, kp=kp, realign_every=realign_every)
-    obs, info = env.reset(seed=seed)
-    if hasattr(policy, "reset"):
-        policy.reset(seed)
-    tracking, qp_time, steps, done = [], 0.0, 0, False
-    statuses: dict[str, int] = {}
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
-        done = terminated or truncated
-        if info.get("diverged"):
-            break
-        tracking.append(info["tracking_error"])
-        qp_time += info["qp_time"]
-        statuses[info["qp_status"]] = statuses.get(info["qp_status"], 0) + 1
-        steps += 1
-    substeps = env.unwrapped.proxy.substeps
-    env.close()
-    return {
-        "distance": info.get("distance", np.nan),
-        "success": info["is_success"],
-        "tracking": float(np.mean(tracking)) if tracking else np.nan,
-        "qp_time": qp_time,
-        "fem_steps": steps * substeps,
-        "statuses": statuses,
-        "diverged": bool(info.get("diverged")),
-    }
 
 
 def main() -> None:
@@ -111,14 +53,18 @@ def main() -> None:
     for k in range(args.episodes):
         seed = args.seed + k
         start = time.perf_counter()
-        proxy = proxy_episode(policy, seed)
+        proxy = proxy_episode(PROXY_ID, policy, seed)
         walls["proxy"] += time.perf_counter() - start
         start = time.perf_counter()
-        rows["open loop"].append(open_loop(proxy.pop("actions"), seed))
+        rows["open loop"].append(open_loop_episode(FEM_ID, proxy.pop("actions"), seed))
         walls["open loop"] += time.perf_counter() - start
         rows["proxy"].append(proxy)
         start = time.perf_counter()
-        rows["closed loop"].append(closed_loop(policy, seed, args.kp, args.realign_every))
+        rows["closed loop"].append(
+            closed_loop_episode(
+                TRANSFER_ID, policy, seed, kp=args.kp, realign_every=args.realign_every
+            )
+        )
         walls["closed loop"] += time.perf_counter() - start
         print(
             f"<!-- seed {seed}: proxy {proxy['distance'] * 1e3:.1f} mm, open "
@@ -140,7 +86,7 @@ def main() -> None:
         d = np.array([r["distance"] for r in results])
         success = np.mean([r["success"] for r in results])
         gap = "–" if name == "proxy" else f"{np.median(np.abs(d - d_proxy)) / length:.1%}"
-        track = [r["tracking"] for r in results if "tracking" in r]
+        track = [r["tracking_error"] for r in results if "tracking_error" in r]
         track_text = f"{np.nanmean(track) * 1e3:.2f}" if track else "–"
         print(
             f"| {name} | {success:.0%} | {np.median(d) * 1e3:.1f} | {np.mean(d) * 1e3:.1f} | "
@@ -151,7 +97,7 @@ def main() -> None:
     qp = sum(r["qp_time"] for r in closed)
     statuses: dict[str, int] = {}
     for r in closed:
-        for key, n in r["statuses"].items():
+        for key, n in r["qp_statuses"].items():
             statuses[key] = statuses.get(key, 0) + n
     print(
         f"\nclosed loop: {walls['closed loop'] / fem_steps * 1e3:.1f} ms per FEM step "

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -132,6 +134,69 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_transfer(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from softproxy_bench import transfer
+
+    task = registry.transfer_ids().get(args.env_id)
+    if task is None:
+        raise KeyError(
+            f"unknown transfer ID {args.env_id!r}; known: {sorted(registry.transfer_ids())}"
+        )
+    proxy_id = registry.env_id(task, "proxy")
+    proxy = gym.make(proxy_id)
+    if args.policy in ("shipped", "scripted"):
+        args.agent, args.policy = ("scripted" if args.policy == "scripted" else None), None
+    else:
+        args.agent = None
+    policy, name = _policy_for(args, proxy)
+    proxy.close()
+    length = registry.load_task(task).characteristic_length
+    rows = []
+    for seed in tqdm(range(args.seed, args.seed + args.episodes), desc=args.env_id, unit="episode"):
+        own = transfer.proxy_episode(proxy_id, policy, seed)
+        own.pop("actions")
+        fem = transfer.closed_loop_episode(
+            args.env_id, policy, seed, kp=args.kp, realign_every=args.realign_every
+        )
+        rows.append({"seed": seed, "proxy": own, "fem": fem})
+    print(f"\n{name} on {args.env_id} (Kp {args.kp}, realignment every {args.realign_every})\n")
+    print(
+        "| seed | FEM success | FEM distance (mm) | proxy distance (mm) | gap (% of length) "
+        "| tracking error (mm) |"
+    )
+    print("|---|---|---|---|---|---|")
+    gaps = []
+    for row in rows:
+        fem, own = row["fem"], row["proxy"]
+        gap = abs(fem["distance"] - own["distance"]) / length
+        gaps.append(gap)
+        print(
+            f"| {row['seed']} | {fem['success']} | {fem['distance'] * 1e3:.1f} | "
+            f"{own['distance'] * 1e3:.1f} | {gap:.1%} | {fem['tracking_error'] * 1e3:.2f} |"
+        )
+
+    def mean_std(values) -> str:
+        values = np.asarray(values, dtype=float)
+        return f"{np.nanmean(values):.3g} ± {np.nanstd(values):.2g}"
+
+    print(
+        f"\nFEM success {np.mean([r['fem']['success'] for r in rows]):.0%}, proxy success "
+        f"{np.mean([r['proxy']['success'] for r in rows]):.0%}; FEM distance (mm) "
+        f"{mean_std([r['fem']['distance'] * 1e3 for r in rows])}, proxy "
+        f"{mean_std([r['proxy']['distance'] * 1e3 for r in rows])}, gap (% of length) "
+        f"{mean_std(np.array(gaps) * 100)}, tracking error (mm) "
+        f"{mean_std([r['fem']['tracking_error'] * 1e3 for r in rows])}"
+    )
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps({"args": vars(args) | {"func": None}, "episodes": rows}, indent=1)
+        )
+        print(f"episodes   {args.json}")
+    return 0
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from softproxy_bench import calibration
 
@@ -242,6 +307,20 @@ def build_parser() -> argparse.ArgumentParser:
         "parameters kept, with NOTE saying what changed",
     )
     calibrate.set_defaults(func=_cmd_calibrate)
+
+    transfer = commands.add_parser(
+        "transfer", help="run a proxy strategy on the FEM through the inverse QP"
+    )
+    transfer.add_argument("env_id", help="transfer ID, e.g. Trunk-Transfer-v0")
+    transfer.add_argument(
+        "--policy", default="shipped", help="shipped, scripted, or a policy file (.npz + card)"
+    )
+    transfer.add_argument("--episodes", type=int, default=10)
+    transfer.add_argument("--seed", type=int, default=10_000, help="episodes use seed … seed+N-1")
+    transfer.add_argument("--kp", type=float, default=0.3, help="correction gain Kp")
+    transfer.add_argument("--realign-every", type=int, default=1, help="env steps")
+    transfer.add_argument("--json", default=None, help="write the episodes' figures here")
+    transfer.set_defaults(func=_cmd_transfer)
     return parser
 
 

@@ -26,7 +26,13 @@ from softproxy_bench.inverse import QP_SOLVERS, InverseProblem, solve_inverse
 from softproxy_bench.simulation import SimulationDiverged
 from softproxy_bench.task import check_integer, check_number
 
-__all__ = ["InverseModel", "TransferEnv"]
+__all__ = [
+    "InverseModel",
+    "TransferEnv",
+    "closed_loop_episode",
+    "open_loop_episode",
+    "proxy_episode",
+]
 
 
 @runtime_checkable
@@ -178,3 +184,79 @@ class TransferEnv(gym.Env):
     def close(self) -> None:
         self.proxy.close()
         self.fem.close()
+
+
+def _run(env: gym.Env, policy: Any, seed: int) -> tuple[list[np.ndarray], list[dict[str, Any]]]:
+    """One episode of ``policy`` on ``env`` from reset ``seed``: its actions and infos."""
+    obs, _ = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(seed)
+    actions, infos, done = [], [], False
+    while not done:
+        action = np.asarray(policy(obs), dtype=np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        infos.append(info)
+        done = terminated or truncated
+    return actions, infos
+
+
+def _outcome(infos: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success, the final distance (NaN where the task has none or the run diverged) and
+    whether it diverged, from an episode's infos."""
+    last = infos[-1]
+    return {
+        "success": bool(last["is_success"]),
+        "distance": float(last.get("distance", np.nan)),
+        "diverged": bool(last.get("diverged", False)),
+        "steps": len(infos),
+    }
+
+
+def proxy_episode(proxy_id: str, policy: Any, seed: int, **kwargs: Any) -> dict[str, Any]:
+    """The policy's own episode on the proxy: its outcome and its ``actions``."""
+    env = gym.make(proxy_id, **kwargs)
+    try:
+        actions, infos = _run(env, policy, seed)
+    finally:
+        env.close()
+    return {**_outcome(infos), "actions": actions}
+
+
+def open_loop_episode(fem_id: str, actions: list[np.ndarray], seed: int) -> dict[str, Any]:
+    """``actions`` (proxy layout) played open loop on the FEM (``command="configuration"``)."""
+    env = gym.make(fem_id, command="configuration")
+    try:
+        env.reset(seed=seed)
+        infos = []
+        for action in actions:
+            *_, terminated, truncated, info = env.step(action)
+            infos.append(info)
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    return _outcome(infos)
+
+
+def closed_loop_episode(transfer_id: str, policy: Any, seed: int, **kwargs: Any) -> dict[str, Any]:
+    """The policy through the transfer env: its outcome, the mean ``tracking_error`` (m),
+    the QPs' total time (s), the FEM steps taken and the env steps by worst QP status."""
+    env = gym.make(transfer_id, **kwargs)
+    try:
+        _, infos = _run(env, policy, seed)
+        substeps = env.unwrapped.proxy.substeps
+    finally:
+        env.close()
+    stepped = [info for info in infos if not info.get("diverged")]
+    statuses: dict[str, int] = {}
+    for info in stepped:
+        statuses[info["qp_status"]] = statuses.get(info["qp_status"], 0) + 1
+    tracking = [info["tracking_error"] for info in stepped]
+    return {
+        **_outcome(infos),
+        "tracking_error": float(np.mean(tracking)) if tracking else float("nan"),
+        "qp_time": float(sum(info["qp_time"] for info in stepped)),
+        "fem_steps": len(stepped) * substeps,
+        "qp_statuses": statuses,
+    }

@@ -165,3 +165,10 @@ def test_scripted_push_transferred_moves_the_fem_cube_toward_the_goal():
             break
     assert info["distance"] < 0.5 * start
     assert np.mean(tracking) < 5e-3
+
+
+def test_cli_refuses_an_unknown_transfer_id(capsys):
+    from softproxy_bench.cli import main
+
+    assert main(["transfer", "Trunk-Proxy-v0", "--episodes", "1"]) == 2
+    assert "unknown transfer ID 'Trunk-Proxy-v0'" in capsys.readouterr().err
