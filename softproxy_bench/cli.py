@@ -134,6 +134,27 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _transfer_logger(recorder):
+    """An ``on_step`` that records a transfer env: the proxy under ``proxy/``, the FEM
+    under ``fem/`` (surfaces, skeletons, cube, goal), the tracking error, the QP's time
+    and status and the FEM's actuation as scalars, on the FEM's sim time."""
+
+    def log(env: gym.Env, info: dict) -> None:
+        unwrapped = env.unwrapped
+        goal = unwrapped.fem.task.goal_position()
+        fem, proxy = unwrapped.fem.simulation, unwrapped.proxy.simulation
+        scalars = {"tracking_error": info.get("tracking_error", 0.0)}
+        if "qp_time" in info:
+            scalars["qp_time"] = info["qp_time"]
+            scalars["qp_relaxed"] = float(info["qp_status"] != "optimal")
+        for k, value in enumerate(info.get("actuation", ())):
+            scalars[f"actuation_{k}"] = float(value)
+        recorder.log(proxy, "proxy", goal, time=fem.time)
+        recorder.log(fem, "fem", goal, scalars, time=fem.time)
+
+    return log
+
+
 def _cmd_transfer(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -153,12 +174,22 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     policy, name = _policy_for(args, proxy)
     proxy.close()
     length = registry.load_task(task).characteristic_length
+    recorder = None
+    if args.rrd:
+        from softproxy_bench.viz import Recorder
+
+        recorder = Recorder(args.rrd)
     rows = []
     for seed in tqdm(range(args.seed, args.seed + args.episodes), desc=args.env_id, unit="episode"):
         own = transfer.proxy_episode(proxy_id, policy, seed)
         own.pop("actions")
         fem = transfer.closed_loop_episode(
-            args.env_id, policy, seed, kp=args.kp, realign_every=args.realign_every
+            args.env_id,
+            policy,
+            seed,
+            on_step=_transfer_logger(recorder) if recorder and not rows else None,
+            kp=args.kp,
+            realign_every=args.realign_every,
         )
         rows.append({"seed": seed, "proxy": own, "fem": fem})
     print(f"\n{name} on {args.env_id} (Kp {args.kp}, realignment every {args.realign_every})\n")
@@ -189,6 +220,9 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         f"{mean_std(np.array(gaps) * 100)}, tracking error (mm) "
         f"{mean_std([r['fem']['tracking_error'] * 1e3 for r in rows])}"
     )
+    if recorder:
+        recorder.close()
+        print(f"recording  {args.rrd} (the first episode: proxy/ and fem/ on one timeline)")
     if args.json:
         Path(args.json).write_text(
             json.dumps({"args": vars(args) | {"func": None}, "episodes": rows}, indent=1)
@@ -320,6 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     transfer.add_argument("--kp", type=float, default=0.3, help="correction gain Kp")
     transfer.add_argument("--realign-every", type=int, default=1, help="env steps")
     transfer.add_argument("--json", default=None, help="write the episodes' figures here")
+    transfer.add_argument("--rrd", default=None, help="Rerun recording of the first episode")
     transfer.set_defaults(func=_cmd_transfer)
     return parser
 

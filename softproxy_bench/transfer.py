@@ -16,6 +16,7 @@ FEM's.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -186,9 +187,14 @@ class TransferEnv(gym.Env):
         self.fem.close()
 
 
-def _run(env: gym.Env, policy: Any, seed: int) -> tuple[list[np.ndarray], list[dict[str, Any]]]:
-    """One episode of ``policy`` on ``env`` from reset ``seed``: its actions and infos."""
-    obs, _ = env.reset(seed=seed)
+def _run(
+    env: gym.Env, policy: Any, seed: int, on_step: Callable | None = None
+) -> tuple[list[np.ndarray], list[dict[str, Any]]]:
+    """One episode of ``policy`` on ``env`` from reset ``seed``: its actions and infos;
+    ``on_step(env, info)`` is called after the reset (info of the reset) and every step."""
+    obs, info = env.reset(seed=seed)
+    if on_step is not None:
+        on_step(env, info)
     if hasattr(policy, "reset"):
         policy.reset(seed)
     actions, infos, done = [], [], False
@@ -197,6 +203,8 @@ def _run(env: gym.Env, policy: Any, seed: int) -> tuple[list[np.ndarray], list[d
         obs, _, terminated, truncated, info = env.step(action)
         actions.append(action)
         infos.append(info)
+        if on_step is not None:
+            on_step(env, info)
         done = terminated or truncated
     return actions, infos
 
@@ -239,12 +247,15 @@ def open_loop_episode(fem_id: str, actions: list[np.ndarray], seed: int) -> dict
     return _outcome(infos)
 
 
-def closed_loop_episode(transfer_id: str, policy: Any, seed: int, **kwargs: Any) -> dict[str, Any]:
+def closed_loop_episode(
+    transfer_id: str, policy: Any, seed: int, on_step: Callable | None = None, **kwargs: Any
+) -> dict[str, Any]:
     """The policy through the transfer env: its outcome, the mean ``tracking_error`` (m),
-    the QPs' total time (s), the FEM steps taken and the env steps by worst QP status."""
+    the QPs' total time (s), the FEM steps taken and the env steps by worst QP status.
+    ``on_step(env, info)`` sees the reset and every step (a recorder, say)."""
     env = gym.make(transfer_id, **kwargs)
     try:
-        _, infos = _run(env, policy, seed)
+        _, infos = _run(env, policy, seed, on_step)
         substeps = env.unwrapped.proxy.substeps
     finally:
         env.close()
