@@ -144,8 +144,8 @@ def _transfer_logger(recorder):
         goal = unwrapped.fem.task.goal_position()
         fem, proxy = unwrapped.fem.simulation, unwrapped.proxy.simulation
         scalars = {"tracking_error": info.get("tracking_error", 0.0)}
-        if "qp_time" in info:
-            scalars["qp_time"] = info["qp_time"]
+        if "qp_status" in info:
+            scalars["qp_time"] = unwrapped.qp_time
             scalars["qp_relaxed"] = float(info["qp_status"] != "optimal")
         for k, value in enumerate(info.get("actuation", ())):
             scalars[f"actuation_{k}"] = float(value)

@@ -69,8 +69,10 @@ class TransferEnv(gym.Env):
     ``proxy_``-prefixed copies of the proxy's task keys and success, ``tracking_error``
     (mean distance of the FEM's state points to the proxy's at the env step's end, m),
     ``actuation`` (the FEM's commanded actuation at its end: cable strokes, then the base,
-    m), ``qp_status`` (the worst status over the step's QPs: ``optimal`` < ``relaxed`` <
-    ``failed``) and ``qp_time`` (the QPs' wall time over the env step, s).
+    m) and ``qp_status`` (the worst status over the step's QPs: ``optimal`` < ``relaxed``
+    < ``failed``). The QPs' wall time is the attribute ``qp_time`` (the last env step's, s)
+    and ``total_qp_time`` (since reset), not an info key: a wall time would make the same
+    seed's infos differ, which Gymnasium's determinism check refuses.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
@@ -118,6 +120,7 @@ class TransferEnv(gym.Env):
         self.action_space = self.proxy.action_space
         self.observation_space = self.proxy.observation_space
         self._steps = 0
+        self.qp_time = self.total_qp_time = 0.0
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -126,6 +129,7 @@ class TransferEnv(gym.Env):
         obs, proxy_info = self.proxy.reset(seed=seed, options=options)
         _, info = self.fem.reset(seed=seed, options=options)
         self._steps = 0
+        self.qp_time = self.total_qp_time = 0.0
         return obs, self._merge(info, proxy_info)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -167,7 +171,8 @@ class TransferEnv(gym.Env):
         info = self._merge(fem._info(), {**proxy._info(), **proxy_terms})
         info.update(terms)
         info["qp_status"] = max(statuses, key=self._STATUS_ORDER.index)
-        info["qp_time"] = qp_time
+        self.qp_time = qp_time
+        self.total_qp_time += qp_time
         proxy._last_obs = obs
         return obs, float(sum(terms.values())), info["is_success"], False, info
 
@@ -256,7 +261,7 @@ def closed_loop_episode(
     env = gym.make(transfer_id, **kwargs)
     try:
         _, infos = _run(env, policy, seed, on_step)
-        substeps = env.unwrapped.proxy.substeps
+        substeps, qp_time = env.unwrapped.proxy.substeps, env.unwrapped.total_qp_time
     finally:
         env.close()
     stepped = [info for info in infos if not info.get("diverged")]
@@ -267,7 +272,7 @@ def closed_loop_episode(
     return {
         **_outcome(infos),
         "tracking_error": float(np.mean(tracking)) if tracking else float("nan"),
-        "qp_time": float(sum(info["qp_time"] for info in stepped)),
+        "qp_time": qp_time,
         "fem_steps": len(stepped) * substeps,
         "qp_statuses": statuses,
     }

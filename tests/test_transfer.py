@@ -142,10 +142,14 @@ def test_transfer_has_the_proxy_spaces_and_is_deterministic():
             obs, reward, _, _, info = env.step(np.array(action, dtype=np.float32))
             trace += [obs, [reward, info["tracking_error"]], info["actuation"]]
         runs.append(np.concatenate([np.ravel(t) for t in trace]))
-        assert {"tracking_error", "actuation", "qp_status", "qp_time", "proxy_distance"} <= set(
-            info
-        )
+        assert {"tracking_error", "actuation", "qp_status", "proxy_distance"} <= set(info)
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_transfer_env_passes_gymnasiums_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(gym.make("Trunk-Transfer-v0").unwrapped, skip_render_check=True)
 
 
 def test_scripted_push_transferred_moves_the_fem_cube_toward_the_goal():
