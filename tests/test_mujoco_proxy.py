@@ -145,3 +145,21 @@ def test_env_truncates_on_divergence():
     obs, reward, terminated, truncated, info = env.step(np.ones(5, dtype=np.float32))
     assert truncated and not terminated and info["diverged"] is True
     assert "diverged_reason" in info and np.all(np.isfinite(obs)) and reward == 0.0
+
+
+def test_a_step_that_would_sink_the_fibre_into_the_floor_is_refused():
+    """MuJoCo softens a contact to twice the step: the resting sink (1 − d)·d·g·(ζ·2dt)²
+    reaches the smallest frame radius at the limit (the Multigait at 0.1 s once sank its
+    fibre 30 mm under the floor); a dt beyond it is refused, naming the sink."""
+    from softproxy_bench.tasks.multigait import multigait_design, multigait_scene
+
+    design, scene = multigait_design(), multigait_scene()
+    limit, reason = MujocoProxy.time_step_limit(design, scene)
+    model = MujocoProxy(design, scene, dt=0.01).model
+    d, ratio = model.pair_solimp[:, 1], model.pair_solref[:, 1]
+    radius = min(r for b in design.beams for r in (b.radius_start, b.radius_end))
+    g = np.linalg.norm(scene.gravity)
+    sink = ((1 - d) * d * ratio**2).max() * g * (2 * limit) ** 2
+    assert sink == pytest.approx(radius) and "sink" in reason
+    with pytest.raises(ValueError, match=r"dt = 0.05 s exceeds .*: a soft contact's resting sink"):
+        MujocoProxy(design, scene, dt=0.05)

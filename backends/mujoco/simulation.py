@@ -34,6 +34,8 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -376,13 +378,47 @@ class MujocoProxy(SkinnedProxy):
 
     @staticmethod
     def max_dt(design: RobotDesign, scene: Scene) -> float:
-        """The largest time step, s: twice the shortest hinge damping time. An overdamped
-        hinge relaxes toward its rest angle by dt/τ of the gap per step with its damping
-        alone; beyond dt = 2τ it overshoots by more than the gap and grows."""
-        return 2.0 * min(beam.damping_time for beam in design.beams)
+        """The largest time step the proxy takes, s (:meth:`time_step_limit`)."""
+        return MujocoProxy.time_step_limit(design, scene)[0]
+
+    @staticmethod
+    def time_step_limit(design: RobotDesign, scene: Scene) -> tuple[float, str]:
+        """The largest time step, s, and what sets it: the tighter of
+
+        - twice the shortest hinge damping time τ: an overdamped hinge relaxes toward its
+          rest angle by dt/τ of the gap per step with its damping alone; beyond dt = 2τ
+          it overshoots by more than the gap and grows;
+        - on a floor, the step at which a soft contact's resting sink under gravity g,
+          (1 − d)·d·g·(ζ·τ_c)², reaches the smallest frame radius (the neutral fibre at the
+          floor), with each pair's impedance d, damping ratio ζ and time constant
+          τ_c = max(solref's, 2·dt) (MuJoCo softens a contact to twice the step). The
+          Multigait at dt = 0.1 s sank its fibre 30 mm under the floor, at 0.05 s 2.1 mm.
+        """
+        limits = [
+            (
+                2.0 * min(beam.damping_time for beam in design.beams),
+                "twice the shortest hinge damping time τ",
+            )
+        ]
+        g = float(np.linalg.norm(scene.gravity))
+        model = build_spec(design, scene, 0.01).compile()
+        if scene.floor is not None and g > 0 and model.npair:
+            d = model.pair_solimp[:, 1]
+            softness = float(((1 - d) * d * model.pair_solref[:, 1] ** 2).max())
+            radius = min(r for beam in design.beams for r in (beam.radius_start, beam.radius_end))
+            tau = math.sqrt(radius / (softness * g))  # the time constant that sinks a radius
+            tau_c = float(model.pair_solref[:, 0].min())
+            limits.append(
+                (
+                    max(tau, tau_c) / 2,
+                    f"a soft contact's resting sink (1 − d)·d·g·(ζ·max(τ_c, 2·dt))² reaching "
+                    f"the smallest frame radius, {radius * 1e3:.3g} mm",
+                )
+            )
+        return min(limits)
 
     def __init__(self, design: RobotDesign, scene: Scene, dt: float = 0.01) -> None:
-        check_time_step(dt, self.max_dt(design, scene), "twice the shortest hinge damping time τ")
+        check_time_step(dt, *self.time_step_limit(design, scene))
         self.design, self.scene = design, scene
         self.model = build_spec(design, scene, dt).compile()
         self.data = mujoco.MjData(self.model)
