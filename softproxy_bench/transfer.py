@@ -66,7 +66,8 @@ class TransferEnv(gym.Env):
         **task_kwargs: passed to both task instances (the same goals for the same seed).
 
     Info keys: the FEM env's (``is_success``, the task's keys, ``reward_*``), then
-    ``proxy_``-prefixed copies of the proxy's task keys and success, ``tracking_error``
+    ``proxy_``-prefixed copies of the proxy's task keys, reward terms and success (read
+    before realignment), ``tracking_error``
     (mean distance of the FEM's state points to the proxy's at the env step's end, m),
     ``actuation`` (the FEM's commanded actuation at its end: cable strokes, then the base,
     m) and ``qp_status`` (the worst status over the step's QPs: ``optimal`` < ``relaxed``
@@ -134,6 +135,8 @@ class TransferEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         proxy, fem = self.proxy, self.fem
+        if proxy._last_obs is None:
+            raise RuntimeError("call reset() before step()")
         action = proxy._validate(action)
         proxy.simulation.actuate(proxy.task.command(action, "proxy"))
         # The FEM's base follows the proxy's; its cables are the QP's at every step.
@@ -161,14 +164,19 @@ class TransferEnv(gym.Env):
             info = {"sim_time": fem.simulation.time, "is_success": False, "diverged": True}
             info["diverged_reason"] = str(err)
             return proxy._last_obs.copy(), 0.0, False, True, info
+        # The proxy's own outcome is read before realignment moves its objects onto the FEM's.
+        proxy_info = {**proxy._info(), **proxy.task.reward_terms(proxy.simulation)}
         self._steps += 1
         if self._steps % self.realign_every == 0:
             for obj in proxy.task.scene.objects:
                 proxy.simulation.set_object_pose(obj.name, fem.simulation.object_pose(obj.name))
         obs = proxy.task.observation(proxy.simulation)
-        proxy_terms = proxy.task.reward_terms(proxy.simulation)
+        if not proxy._observation_valid(obs):
+            info = {"sim_time": fem.simulation.time, "is_success": False, "diverged": True}
+            info["diverged_reason"] = "the observation became non-finite or left its bounds"
+            return proxy._last_obs.copy(), 0.0, False, True, info
         terms = fem.task.reward_terms(fem.simulation)
-        info = self._merge(fem._info(), {**proxy._info(), **proxy_terms})
+        info = self._merge(fem._info(), proxy_info)
         info.update(terms)
         info["qp_status"] = max(statuses, key=self._STATUS_ORDER.index)
         self.qp_time = qp_time

@@ -97,6 +97,11 @@ def test_bad_arguments_name_the_parameter():
         gym.make("Trunk-Transfer-v0", kp=-0.1)
 
 
+def test_step_before_reset_is_refused():
+    with pytest.raises(RuntimeError, match="reset"):
+        gym.make("Trunk-Transfer-v0").unwrapped.step(np.zeros(5, dtype=np.float32))
+
+
 def test_identification_recovers_a_known_actuation():
     """The FEM driven by known strokes (at half the cables' rate, so that a one-step lag
     can be caught up); the inverse model, given the skeleton points that resulted as

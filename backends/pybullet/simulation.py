@@ -240,7 +240,7 @@ def time_step_limit(
     """
     params = PybulletParams() if params is None else params
     low, high, rate = design.configuration_limits()
-    ramp = float(np.min((high - low) / rate))
+    ramp = float(np.min((high - low) / rate, initial=math.inf))  # inf: nothing to ramp
     limits = [(ramp, f"the fastest ramp, a DoF's full range at its rate ({ramp:.3g} s)")]
     steps, rho = params.substeps, params.contact_softness
     g = float(np.linalg.norm(scene.gravity))
