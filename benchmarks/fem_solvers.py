@@ -1,11 +1,11 @@
 """Linear solvers of the FEM step, side by side: ms per implicit-Euler step and tip error.
 
-Run single-threaded BLAS, as NUMERICS.md measured (mixing BLAS threads on 2 cores makes
+Run single-threaded BLAS, as measured on this kind of machine (mixing BLAS threads on 2 cores makes
 timings swing by 10×):
 
     OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/fem_solvers.py [--quick]
 
-Cases: the NUMERICS.md cantilever (0.3 × 0.06 × 0.05 m, E = 5e5 Pa, ν = 0.45, h = 0.01 s)
+Cases: a cantilever (0.3 × 0.06 × 0.05 m, E = 5e5 Pa, ν = 0.45, h = 0.01 s)
 at ~900 and ~5000 nodes, and the Trunk (tapered cylinder, E = 3 MPa, 42 g). Each solver
 runs the same steps from rest under gravity; the tip error is the largest distance
 between its tip trajectory and the exact reference (SuperLU), so a fast-but-wrong solver

@@ -34,7 +34,7 @@ PAPER = {
     "Multigait-Proxy-v0": (0.57, 1.06, 1.51),
     "Multigait-FEM-v0": (0.002, 0.004, 0.006),
 }
-# ROBOTS.md's gait as (centre, front, rear) group switches, one per env step.
+# The paper's gait as (centre, front, rear) group switches, one per env step.
 GAIT = (
     (-1, -1, 1),
     (1, -1, 1),

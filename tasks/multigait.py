@@ -1,4 +1,4 @@
-"""The Multigait robot and its WalkForward task (ROBOTS.md, SI units; after Shepherd et
+"""The Multigait robot and its WalkForward task (the paper's robot, SI units; after Shepherd et
 al., PNAS 2011).
 
 Geometry. A flat quadruped lying on the floor (z = 0, gravity −z), walking along +x: a
@@ -327,7 +327,7 @@ def multigait_scene() -> Scene:
     )
 
 
-# ROBOTS.md's gait as group switches (centre, front, rear): rear on, centre on, centre on,
+# The paper's gait as group switches (centre, front, rear): rear on, centre on, centre on,
 # front on, rear off, centre off, front off — then rear on again starts the next cycle.
 GAIT: tuple[tuple[float, float, float], ...] = (
     (-1.0, -1.0, 1.0),

@@ -1,4 +1,4 @@
-"""The Trunk robot and its CubePush task (ROBOTS.md, SI units).
+"""The Trunk robot and its CubePush task (the paper's robot, SI units).
 
 Choices beyond the reference, written down here as the brief asks:
 
@@ -134,7 +134,7 @@ def _cable_path(angle_index: int, end_x: float, n: int = 12) -> np.ndarray:
 
 
 def trunk_design(n_segments: int = 7) -> RobotDesign:
-    """The Trunk: 0.195 m tapered silicone cylinder, 8 cables, base slide (ROBOTS.md)."""
+    """The Trunk: 0.195 m tapered silicone cylinder, 8 cables, base slide (the paper's)."""
     half = LENGTH / 2
     # Mass split by volume of the two frusta (mass ∝ ∫ r² dx).
     x = np.linspace(0.0, LENGTH, 2001)

@@ -189,7 +189,7 @@ def test_newton_steps_walk_the_gait_at_dt_beyond_the_linear_limit():
 
 
 def test_gait_walks_forward_by_friction():
-    """One cycle of ROBOTS.md's gait moves the body forward (+x); the same switches in
+    """One cycle of the paper's gait (``GAIT``) moves the body forward (+x); the same switches in
     reverse order do not (they move it backward); without friction the gait makes no
     net progress (< 10 %: the mass centre moves only by the floor's friction). Measured
     at this setting: +1.21 and −1.01 mm, μ = 0 −6e-7 mm (at the default mesh and

@@ -119,7 +119,7 @@ def walk(sequence, steps: int = 12, params="nominal", **kwargs) -> float:
 
 
 def test_gait_walks_forward_by_friction():
-    """ROBOTS.md's gait walks the proxy forward over 12 env steps; played backward it
+    """The paper's gait walks the proxy forward over 12 env steps; played backward it
     does not go as far; without friction it makes no net progress (< 10 %). The design's
     structure is tested: the nominal parameters, whose curvature limits are the authors'."""
     forward = walk(GAIT)

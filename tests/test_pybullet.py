@@ -323,7 +323,7 @@ def multigait_trajectory(backend: str, sequence=GAIT, steps: int = 12, params="n
 
 
 def test_multigait_gait_agrees_with_mujoco():
-    """ROBOTS.md's gait, 12 env steps (7.2 s): the state points of the MuJoCo and pybullet
+    """The paper's gait, 12 env steps (7.2 s): the state points of the MuJoCo and pybullet
     proxies within 5 % of the robot's length (0.136 m), mean over time and points.
 
     Measured at dt = 0.01 s: 0.13 % mean, 0.36 % at the worst point and step (0.23 % and

@@ -224,7 +224,7 @@ class RefreshedPCG:
     Every ``refresh_every``-th ``factorize`` refactors exactly (its solves are then direct);
     in between, the stale factor preconditions CG on the current matrix, which converges in
     a handful of iterations while the matrix drifts slowly (a step's rotations). ``rtol``
-    is the relative residual CG must reach: loose tolerances are fast and wrong (NUMERICS.md).
+    is the relative residual CG must reach: loose tolerances are fast and wrong.
     A solve with several right-hand sides (a compliance), or a CG run that does not
     converge, refactors exactly at once and restarts the refresh cycle.
 
