@@ -173,7 +173,10 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         args.agent = None
     policy, name = _policy_for(args, proxy)
     proxy.close()
-    length = registry.load_task(task).characteristic_length
+    task_cls = registry.load_task(task)
+    key, length = task_cls.outcome_key, task_cls.characteristic_length
+    kp = task_cls.transfer_gain if args.kp is None else args.kp
+    realign = task_cls.transfer_realign_every if args.realign_every is None else args.realign_every
     recorder = None
     if args.rrd:
         from softproxy_bench.viz import Recorder
@@ -188,24 +191,24 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
             policy,
             seed,
             on_step=_transfer_logger(recorder) if recorder and not rows else None,
-            kp=args.kp,
-            realign_every=args.realign_every,
+            kp=kp,
+            realign_every=realign,
         )
         rows.append({"seed": seed, "proxy": own, "fem": fem})
-    print(f"\n{name} on {args.env_id} (Kp {args.kp}, realignment every {args.realign_every})\n")
+    print(f"\n{name} on {args.env_id} (Kp {kp}, realignment every {realign} env steps)\n")
     print(
-        "| seed | FEM success | FEM distance (mm) | proxy distance (mm) | gap (% of length) "
+        f"| seed | FEM success | FEM {key} (mm) | proxy {key} (mm) | gap (% of length) "
         "| tracking error (mm) |"
     )
     print("|---|---|---|---|---|---|")
     gaps = []
     for row in rows:
         fem, own = row["fem"], row["proxy"]
-        gap = abs(fem["distance"] - own["distance"]) / length
+        gap = abs(fem["outcome"] - own["outcome"]) / length
         gaps.append(gap)
         print(
-            f"| {row['seed']} | {fem['success']} | {fem['distance'] * 1e3:.1f} | "
-            f"{own['distance'] * 1e3:.1f} | {gap:.1%} | {fem['tracking_error'] * 1e3:.2f} |"
+            f"| {row['seed']} | {fem['success']} | {fem['outcome'] * 1e3:.2f} | "
+            f"{own['outcome'] * 1e3:.2f} | {gap:.1%} | {fem['tracking_error'] * 1e3:.2f} |"
         )
 
     def mean_std(values) -> str:
@@ -214,9 +217,9 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
 
     print(
         f"\nFEM success {np.mean([r['fem']['success'] for r in rows]):.0%}, proxy success "
-        f"{np.mean([r['proxy']['success'] for r in rows]):.0%}; FEM distance (mm) "
-        f"{mean_std([r['fem']['distance'] * 1e3 for r in rows])}, proxy "
-        f"{mean_std([r['proxy']['distance'] * 1e3 for r in rows])}, gap (% of length) "
+        f"{np.mean([r['proxy']['success'] for r in rows]):.0%}; FEM {key} (mm) "
+        f"{mean_std([r['fem']['outcome'] * 1e3 for r in rows])}, proxy "
+        f"{mean_std([r['proxy']['outcome'] * 1e3 for r in rows])}, gap (% of length) "
         f"{mean_std(np.array(gaps) * 100)}, tracking error (mm) "
         f"{mean_std([r['fem']['tracking_error'] * 1e3 for r in rows])}"
     )
@@ -351,8 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     transfer.add_argument("--episodes", type=int, default=10)
     transfer.add_argument("--seed", type=int, default=10_000, help="episodes use seed … seed+N-1")
-    transfer.add_argument("--kp", type=float, default=0.3, help="correction gain Kp")
-    transfer.add_argument("--realign-every", type=int, default=1, help="env steps")
+    transfer.add_argument(
+        "--kp", type=float, default=None, help="correction gain Kp (default: the task's)"
+    )
+    transfer.add_argument(
+        "--realign-every", type=int, default=None, help="env steps (default: the task's)"
+    )
     transfer.add_argument("--json", default=None, help="write the episodes' figures here")
     transfer.add_argument("--rrd", default=None, help="Rerun recording of the first episode")
     transfer.set_defaults(func=_cmd_transfer)

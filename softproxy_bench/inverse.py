@@ -41,11 +41,12 @@ __all__ = ["QP_SOLVERS", "InverseProblem", "InverseSolution", "solve_inverse"]
 QP_SOLVERS = ("piqp", "daqp")
 # The QP's length unit, m: its numbers are then O(1) for robots of centimetres.
 LENGTH_UNIT = 1e-3
-# Price of displacement-window relaxation against effector error, per effector (both
-# squared lengths): 1 µm of relaxation outweighs 1 mm of error on every effector.
+# Price of displacement-window relaxation against effector error, per effector: 1e-3
+# displacement units of relaxation (1 µm of a cable) outweigh 1 mm of error on every effector.
 RELAXATION_PRICE = 1e6
-# A relaxation below this is the solver's round-off, not a bound out of reach, m.
-RELAXATION_TOLERANCE = 1e-9
+# A relaxation below this is the solver's round-off, not a bound out of reach, in
+# displacement units (1 nm of a cable).
+RELAXATION_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,14 @@ class InverseProblem:
         actuator_response: (A, A) W_aa, symmetric positive semi-definite, m/(N·s).
         displacement_bounds: (A, 2) the step's admissible displacements, m.
         effort_bounds: (A, 2) admissible efforts, N·s (±inf: unbounded).
+        commanded: (A,) the actuators' commanded displacements at the step's start, m
+            (the window is the rate limit around them).
+        displacement_unit: the unit the QP measures the actuators' displacements and
+            their relaxation in: 1 mm (``LENGTH_UNIT``) for a cable's stroke; a model whose
+            actuators displace something else says its own (1 mm³ for a cavity's volume).
+
+    A model's efforts and displacements are in its actuators' own units (a cavity's: the
+    pressure impulse h·p in Pa·s, its volume in m³); the units above are a cable's.
     """
 
     effector_free: np.ndarray
@@ -72,6 +81,8 @@ class InverseProblem:
     actuator_response: np.ndarray
     displacement_bounds: np.ndarray
     effort_bounds: np.ndarray
+    commanded: np.ndarray
+    displacement_unit: float = 1e-3
 
     def effectors(self, efforts: np.ndarray) -> np.ndarray:
         """(P, 3) the effectors the linearized step reaches with ``efforts``, m."""
@@ -90,8 +101,10 @@ class InverseSolution:
         efforts: (A,) λ, N·s.
         displacements: (A,) the actuators' displacements the step reaches, m.
         effector_error: mean distance of the predicted effectors to their targets, m.
-        relaxation: largest relaxation σ of a displacement bound, m (0: all held).
-        status: ``"optimal"``, ``"relaxed"`` (σ > ``RELAXATION_TOLERANCE``) or
+        relaxation: largest relaxation σ of a displacement bound, in the actuators' unit
+            (m for a cable; 0: all held).
+        status: ``"optimal"``, ``"relaxed"`` (σ above ``RELAXATION_TOLERANCE``
+            displacement units) or
             ``"failed"`` (the solver returned nothing: the efforts are then zero, the safe
             actuation).
         solve_time: wall time of the QP, s.
@@ -142,8 +155,9 @@ def solve_inverse(
     else:
         kkt = max(result.primal_residual(), result.dual_residual(), abs(result.duality_gap()))
         efforts = np.clip(result.x[:n] / c, *problem.effort_bounds.T)
-        relaxation = float(max(result.x[n:].max(initial=0.0), 0.0)) * LENGTH_UNIT
-        status = "relaxed" if relaxation > RELAXATION_TOLERANCE else "optimal"
+        relaxed = float(max(result.x[n:].max(initial=0.0), 0.0))
+        relaxation = relaxed * problem.displacement_unit
+        status = "relaxed" if relaxed > RELAXATION_TOLERANCE else "optimal"
     error = np.linalg.norm(problem.effectors(efforts) - targets, axis=1).mean()
     return InverseSolution(
         efforts, problem.displacements(efforts), float(error), relaxation, status, elapsed, kkt
@@ -153,10 +167,12 @@ def solve_inverse(
 def _qp(
     problem: InverseProblem, targets: np.ndarray, epsilon: float
 ) -> tuple[qpsolvers.Problem, float]:
-    """The QP in z = (c·λ, σ/L) with lengths in L = 1 mm and the efforts scaled by c so
-    that W_ea's largest column has unit norm: the solvers' tolerances then mean the same
-    on any robot. Returns the problem and c, 1/(N·s)."""
-    w_ea, w_aa = problem.effector_response / LENGTH_UNIT, problem.actuator_response / LENGTH_UNIT
+    """The QP in z = (c·λ, σ/U) with effector lengths in L = 1 mm, displacements in the
+    problem's unit U and the efforts scaled by c so that W_ea's largest column has unit
+    norm: the solvers' tolerances then mean the same on any robot. Returns the problem and
+    c, 1/(N·s)."""
+    unit = problem.displacement_unit
+    w_ea, w_aa = problem.effector_response / LENGTH_UNIT, problem.actuator_response / unit
     n = w_aa.shape[0]
     hessian = w_ea.T @ w_ea
     c = float(np.sqrt(max(hessian.diagonal().max(), 1e-300)))
@@ -167,8 +183,8 @@ def _qp(
     P[:n, :n] = hessian + epsilon * scale * 0.5 * (w_aa + w_aa.T)
     P[n:, n:] = RELAXATION_PRICE * len(targets) * np.eye(n)
     q = np.concatenate([w_ea.T @ offset, np.zeros(n)])
-    low, high = problem.displacement_bounds.T / LENGTH_UNIT
-    free = problem.actuator_free / LENGTH_UNIT
+    low, high = problem.displacement_bounds.T / unit
+    free = problem.actuator_free / unit
     G = np.block([[w_aa, -np.eye(n)], [-w_aa, -np.eye(n)]])
     h = np.concatenate([high - free, free - low])
     lb = np.concatenate([c * problem.effort_bounds[:, 0], np.zeros(n)])

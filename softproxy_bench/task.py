@@ -137,6 +137,12 @@ class Task(abc.ABC):
         characteristic_length: the robot's size that errors are quoted against, m.
         calibration_groups: the proxy parameters calibration fits, as named groups of
             :mod:`~softproxy_bench.params` name patterns (fnmatch) scaled together.
+        outcome_key: the ``info`` key, in m, that an episode's outcome is quoted by (its
+            value at the episode's end): transfer compares FEM and proxy on it.
+        transfer_gain: the transfer's default correction gain Kp toward the FEM's lag.
+        transfer_realign_every: the transfer's default env steps between realignments.
+        transfer_smoothing: the transfer's default low-pass factor α ∈ (0, 1] on the
+            inverse model's actuation, u ← u + α (u_QP − u) per FEM step (1: none).
     """
 
     robot: ClassVar[str]
@@ -145,6 +151,10 @@ class Task(abc.ABC):
     random_start: ClassVar[bool] = True
     characteristic_length: ClassVar[float]
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {}
+    outcome_key: ClassVar[str]
+    transfer_gain: ClassVar[float] = 0.3
+    transfer_realign_every: ClassVar[int] = 1
+    transfer_smoothing: ClassVar[float] = 1.0
 
     design: RobotDesign
     scene: Scene

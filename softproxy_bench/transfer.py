@@ -7,11 +7,14 @@ of the FEM's inverse QP (:mod:`softproxy_bench.inverse`):
 
     target = p_proxy + Kp (p_proxy − p_FEM)
 
-The base slide is kinematic on both models (a prescribed position), so the proxy's base
-command is passed to the FEM as it is; the QP sets the cables. Every ``realign_every``
-env steps the proxy's objects are moved onto the FEM's (realignment), and observations
-come from the proxy so realigned. Reward, success and the task's ``info`` keys are the
-FEM's.
+The QP sets the FEM's actuators that it models (the Trunk's cables, the Multigait's
+cavity volumes); a prescribed one, the Trunk's base slide (kinematic on both models),
+takes the proxy's command as it is. Every ``realign_every`` env steps the proxy is
+realigned onto the FEM: its objects are moved onto the FEM's, and a floating robot's
+skeleton is compared in the proxy's frame translated in x–y onto the FEM's mass centre
+(the frame offset is the rigid move; the floating task's observations are its points
+relative to their centre, which a translation leaves as they are). Observations come from
+the proxy so realigned. Reward, success and the task's ``info`` keys are the FEM's.
 """
 
 from __future__ import annotations
@@ -56,8 +59,13 @@ class TransferEnv(gym.Env):
     Arguments:
         task: task name (entry point of ``softproxy_bench.tasks``).
         backend: the proxy's backend; None for the default (``mujoco``).
-        kp: correction gain Kp toward the FEM's lag, ≥ 0 (the authors' Trunk: 0.3).
-        realign_every: env steps between realignments, ≥ 1.
+        kp: correction gain Kp toward the FEM's lag, ≥ 0; None: the task's
+            ``transfer_gain`` (the authors': Trunk 0.3, Multigait 0.5).
+        realign_every: env steps between realignments, ≥ 1; None: the task's
+            ``transfer_realign_every``.
+        smoothing: low-pass factor α ∈ (0, 1] on the QP's actuation, per FEM step:
+            u ← u + α (u_QP − u), u the actuators' commanded displacements (1: none);
+            None: the task's ``transfer_smoothing`` (Trunk 1, Multigait 0.3).
         epsilon: the QP's effort regularization ε, ≥ 0 (:func:`solve_inverse`).
         solver: the QP solver, one of :data:`~softproxy_bench.inverse.QP_SOLVERS`.
         dt: the time step of both models, s.
@@ -68,9 +76,10 @@ class TransferEnv(gym.Env):
     Info keys: the FEM env's (``is_success``, the task's keys, ``reward_*``), then
     ``proxy_``-prefixed copies of the proxy's task keys, reward terms and success (read
     before realignment), ``tracking_error``
-    (mean distance of the FEM's state points to the proxy's at the env step's end, m),
-    ``actuation`` (the FEM's commanded actuation at its end: cable strokes, then the base,
-    m) and ``qp_status`` (the worst status over the step's QPs: ``optimal`` < ``relaxed``
+    (mean distance of the FEM's state points to the realigned proxy's at the env step's
+    end, m), ``actuation`` (the FEM's commanded actuation at its end, in its command
+    layout: the Trunk's cable strokes then the base, m; the cavities' volumes, m³) and
+    ``qp_status`` (the worst status over the step's QPs: ``optimal`` < ``relaxed``
     < ``failed``). The QPs' wall time is the attribute ``qp_time`` (the last env step's, s)
     and ``total_qp_time`` (since reset), not an info key: a wall time would make the same
     seed's infos differ, which Gymnasium's determinism check refuses.
@@ -83,8 +92,9 @@ class TransferEnv(gym.Env):
         self,
         task: str = "trunk",
         backend: str | None = None,
-        kp: float = 0.3,
-        realign_every: int = 1,
+        kp: float | None = None,
+        realign_every: int | None = None,
+        smoothing: float | None = None,
         epsilon: float = 1e-3,
         solver: str = "piqp",
         dt: float = 0.01,
@@ -94,8 +104,6 @@ class TransferEnv(gym.Env):
         fem_options: dict[str, Any] | None = None,
         **task_kwargs: Any,
     ) -> None:
-        self.kp = check_number("kp", kp, low=0.0)
-        self.realign_every = check_integer("realign_every", realign_every, 1)
         self.epsilon = check_number("epsilon", epsilon, low=0.0)
         if solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
@@ -118,10 +126,31 @@ class TransferEnv(gym.Env):
                 f"the {self.fem.task.robot} FEM model ({type(self.fem.simulation).__name__}) "
                 f"has no inverse model (step_inverse)"
             )
+        task_cls = type(self.proxy.task)
+        self.kp = check_number("kp", task_cls.transfer_gain if kp is None else kp, low=0.0)
+        self.realign_every = check_integer(
+            "realign_every",
+            task_cls.transfer_realign_every if realign_every is None else realign_every,
+            1,
+        )
+        self.smoothing = check_number(
+            "smoothing",
+            task_cls.transfer_smoothing if smoothing is None else smoothing,
+            low=0.0,
+            high=1.0,
+            low_open=True,
+        )
+        self._floating = self.proxy.task.design.floating
+        self._offset = np.zeros(3)  # m: the realigned proxy frame's translation
         self.action_space = self.proxy.action_space
         self.observation_space = self.proxy.observation_space
         self._steps = 0
         self.qp_time = self.total_qp_time = 0.0
+
+    @property
+    def task(self):
+        """The proxy's task instance (the one a policy's observations come from)."""
+        return self.proxy.task
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -130,6 +159,7 @@ class TransferEnv(gym.Env):
         obs, proxy_info = self.proxy.reset(seed=seed, options=options)
         _, info = self.fem.reset(seed=seed, options=options)
         self._steps = 0
+        self._offset = np.zeros(3)
         self.qp_time = self.total_qp_time = 0.0
         return obs, self._merge(info, proxy_info)
 
@@ -139,20 +169,21 @@ class TransferEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         action = proxy._validate(action)
         proxy.simulation.actuate(proxy.task.command(action, "proxy"))
-        # The FEM's base follows the proxy's; its cables are the QP's at every step.
+        # A prescribed actuator (the Trunk's base) follows the proxy's; the QP sets the rest.
         fem.simulation.actuate(fem.task.configuration_command(action))
         before = (proxy.watchdog.start(proxy.simulation), fem.watchdog.start(fem.simulation))
         statuses, qp_time = [], 0.0
 
         def solve(problem: InverseProblem) -> np.ndarray:
             nonlocal qp_time
-            p_proxy = proxy.simulation.skeleton_points()
+            p_proxy = proxy.simulation.skeleton_points() + self._offset
             p_fem = fem.simulation.skeleton_points()
             targets = p_proxy + self.kp * (p_proxy - p_fem)
             solution = solve_inverse(problem, targets, self.solver, self.epsilon)
             statuses.append(solution.status)
             qp_time += solution.solve_time
-            return solution.displacements
+            held = problem.commanded
+            return held + self.smoothing * (solution.displacements - held)
 
         try:
             for _ in range(proxy.substeps):
@@ -170,6 +201,9 @@ class TransferEnv(gym.Env):
         if self._steps % self.realign_every == 0:
             for obj in proxy.task.scene.objects:
                 proxy.simulation.set_object_pose(obj.name, fem.simulation.object_pose(obj.name))
+            if self._floating:
+                shift = fem.simulation.mass_centre() - proxy.simulation.mass_centre()
+                self._offset[:2] = shift[:2]
         obs = proxy.task.observation(proxy.simulation)
         if not proxy._observation_valid(obs):
             info = {"sim_time": fem.simulation.time, "is_success": False, "diverged": True}
@@ -190,7 +224,11 @@ class TransferEnv(gym.Env):
         for key, value in proxy_info.items():
             if key not in ("sim_time", "diverged", "params"):
                 merged[f"proxy_{key}"] = value
-        gap = self.fem.simulation.skeleton_points() - self.proxy.simulation.skeleton_points()
+        gap = (
+            self.fem.simulation.skeleton_points()
+            - self.proxy.simulation.skeleton_points()
+            - self._offset
+        )
         merged["tracking_error"] = float(np.linalg.norm(gap, axis=1).mean())
         merged["actuation"] = self.fem.simulation.actuation
         return merged
@@ -222,13 +260,14 @@ def _run(
     return actions, infos
 
 
-def _outcome(infos: list[dict[str, Any]]) -> dict[str, Any]:
-    """Success, the final distance (NaN where the task has none or the run diverged) and
-    whether it diverged, from an episode's infos."""
+def _outcome(env: gym.Env, infos: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success, the ``outcome``: the task's ``outcome_key`` at the end, m (NaN where the run
+    diverged), and whether it diverged, from an episode's infos on ``env``."""
+    task = env.unwrapped.task
     last = infos[-1]
     return {
         "success": bool(last["is_success"]),
-        "distance": float(last.get("distance", np.nan)),
+        "outcome": float(last.get(task.outcome_key, np.nan)),
         "diverged": bool(last.get("diverged", False)),
         "steps": len(infos),
     }
@@ -241,7 +280,7 @@ def proxy_episode(proxy_id: str, policy: Any, seed: int, **kwargs: Any) -> dict[
         actions, infos = _run(env, policy, seed)
     finally:
         env.close()
-    return {**_outcome(infos), "actions": actions}
+    return {**_outcome(env, infos), "actions": actions}
 
 
 def open_loop_episode(fem_id: str, actions: list[np.ndarray], seed: int) -> dict[str, Any]:
@@ -255,9 +294,9 @@ def open_loop_episode(fem_id: str, actions: list[np.ndarray], seed: int) -> dict
             infos.append(info)
             if terminated or truncated:
                 break
+        return _outcome(env, infos)
     finally:
         env.close()
-    return _outcome(infos)
 
 
 def closed_loop_episode(
@@ -278,7 +317,7 @@ def closed_loop_episode(
         statuses[info["qp_status"]] = statuses.get(info["qp_status"], 0) + 1
     tracking = [info["tracking_error"] for info in stepped]
     return {
-        **_outcome(infos),
+        **_outcome(env, infos),
         "tracking_error": float(np.mean(tracking)) if tracking else float("nan"),
         "qp_time": qp_time,
         "fem_steps": len(stepped) * substeps,

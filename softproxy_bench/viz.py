@@ -43,7 +43,8 @@ class Recorder:
 
         Args:
             goal: a goal point (3,) m, drawn as a point.
-            scalars: named values (rewards) plotted over time under ``{prefix}/reward``.
+            scalars: named values (reward terms, tracking error, actuation, …) plotted over
+                time under ``{prefix}/scalars``.
         """
         rec = self.stream
         rec.set_time("sim_time", duration=sim.time if time is None else time)
@@ -70,7 +71,7 @@ class Recorder:
         if goal is not None:
             rec.log(f"{prefix}/goal", rr.Points3D([goal], radii=0.004, colors=[(0, 200, 0)]))
         for name, value in (scalars or {}).items():
-            rec.log(f"{prefix}/reward/{name}", rr.Scalars(value))
+            rec.log(f"{prefix}/scalars/{name}", rr.Scalars(value))
 
     def close(self) -> None:
         """Flush and close the file."""

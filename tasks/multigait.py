@@ -402,6 +402,13 @@ class WalkForward(Task):
     random_start: ClassVar[bool] = False
     gait: ClassVar[tuple[tuple[float, float, float], ...]] = GAIT
     characteristic_length: ClassVar[float] = 0.136  # m, the length along x
+    outcome_key: ClassVar[str] = "forward_distance"
+    # The authors' transfer: Kp 0.5, the proxy moved onto the FEM's mass centre every 7
+    # steps, the actuation low-pass filtered at 0.3 (here per FEM step: without it the
+    # one-step QP drives the volumes bang-bang between their windows, every step).
+    transfer_gain: ClassVar[float] = 0.5
+    transfer_realign_every: ClassVar[int] = 7
+    transfer_smoothing: ClassVar[float] = 0.3
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "spine_young": ("spine_*.young", "connector_*.young"),
         "leg_young": ("leg_*.young",),

@@ -324,6 +324,7 @@ class CubePush(Task):
     control_dt: ClassVar[float] = 0.3
     max_episode_steps: ClassVar[int] = 20
     characteristic_length: ClassVar[float] = LENGTH
+    outcome_key: ClassVar[str] = "distance"  # the cube's final distance to its goal
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "base_young": ("base_half.young",),
         "tip_young": ("tip_half.young",),

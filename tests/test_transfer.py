@@ -7,7 +7,9 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 import pytest
+from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
 from softproxy_bench.backends.fem.robot import FEMRobot
+from softproxy_bench.tasks.multigait import multigait_design, multigait_scene
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
@@ -31,6 +33,7 @@ def random_problem(rng: np.random.Generator, n_points: int = 6, n_actuators: int
         actuator_response=w_aa,
         displacement_bounds=window,
         effort_bounds=np.tile([0.0, np.inf], (n_actuators, 1)),
+        commanded=free,
     )
 
 
@@ -129,6 +132,40 @@ def test_identification_recovers_a_known_actuation():
     np.testing.assert_array_less(
         np.abs(tracking.strokes - driven.strokes)[pulling], 0.02 * ranges[pulling]
     )
+
+
+def test_pneumatic_identification_recovers_known_volumes_and_holds_the_window():
+    """The Multigait FEM inflating three cavities at half their rate; the inverse model
+    (the converged step's sensitivity to its volumes), given the skeleton points that
+    resulted as targets, follows them within 0.5 mm (mean over points, every step) and
+    recovers the volumes within 2 % of their range; a target 5 cm away gets volumes within
+    the step's window."""
+    design = multigait_design()
+    slow = dataclasses.replace(
+        design, cavities=tuple(dataclasses.replace(c, rate=c.rate / 2) for c in design.cavities)
+    )
+    driven = PneumaticRobot(slow, multigait_scene(), resolution=0.75)
+    tracking = PneumaticRobot(design, multigait_scene(), resolution=0.75)
+    high = np.array([c.volume_max for c in design.cavities])
+    driven.actuate(high * np.array([1.0, 0.0, 1.0, 0.0, 1.0]))
+    errors = []
+    for _ in range(12):
+        driven.step(1)
+        target = driven.skeleton_points()
+        tracking.step_inverse(lambda problem, t=target: solve_inverse(problem, t).displacements)
+        errors.append(np.linalg.norm(tracking.skeleton_points() - target, axis=1).mean())
+    assert max(errors) < 0.5e-3
+    np.testing.assert_array_less(
+        np.abs(tracking.commanded_volumes - driven.commanded_volumes), 0.02 * high
+    )
+    before = tracking.commanded_volumes
+    far = tracking.skeleton_points() + np.array([0.05, 0.0, 0.05])
+    problem = tracking.step_inverse(lambda p: solve_inverse(p, far).displacements)
+    low, up = problem.displacement_bounds.T
+    applied = tracking.commanded_volumes
+    assert (applied >= low).all() and (applied <= up).all()
+    step = np.array([c.rate for c in design.cavities]) * tracking.dt
+    assert (np.abs(applied - before) <= step * (1 + 1e-9)).all()
 
 
 def test_transfer_has_the_proxy_spaces_and_is_deterministic():

@@ -25,7 +25,7 @@ def test_rollout_writes_readable_recording(tmp_path, capsys):
     for entity in ("surface", "skeleton", "cube", "goal"):
         assert rows[f"/proxy/{entity}"] == steps + 1, entity  # reset + every step
     for term in ("reward", "reward_distance", "reward_contact"):
-        assert rows[f"/proxy/reward/{term}"] == steps
+        assert rows[f"/proxy/scalars/{term}"] == steps
     # sim_time advances by one env step (0.3 s) per frame.
     surface_times = np.array(sorted(times["/proxy/surface"]))
     assert len(surface_times) == steps + 1

@@ -71,6 +71,10 @@ class FloorSolve:
         active: (C,) whether each candidate touches the floor (within d̂).
         pressures: (K,) cavity pressures, Pa (relative to the outside).
         iterations: factorizations used.
+        cavity_response: (3N, K) H⁻¹Gᵀ, m²/kg, with H the last factorized step matrix
+            (A and the contacts' Hessian at the solution, or the one its chord steps
+            reused): a pressure change δp moves Δv by h H⁻¹Gᵀ δp, the contacts as
+            linearized there (the step's sensitivity to its cavities).
     """
 
     velocity_change: np.ndarray
@@ -78,6 +82,7 @@ class FloorSolve:
     active: np.ndarray
     pressures: np.ndarray
     iterations: int
+    cavity_response: np.ndarray
 
 
 def _dissipation(v_t: np.ndarray, scale: np.ndarray, eps: float):
@@ -381,4 +386,6 @@ class FloorContact:
         self._normal = np.zeros(self.n_nodes)
         self._normal[c] = lam_n
         self._start = np.zeros(n3)
-        return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations)
+        if Y is None:  # no cavities: newton_step makes Y on every solve with them
+            Y = np.zeros((n3, 0))
+        return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations, Y)

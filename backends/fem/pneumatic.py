@@ -39,14 +39,17 @@ impulses, which nodes touch), :attr:`contact_impulses` (N·s), :attr:`newton_ite
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
+from softproxy_bench.inverse import InverseProblem
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cavity import CavitySurface
 from .embedding import design_embeddings
-from .floor_contact import ContactNotConverged, FloorContact
+from .floor_contact import ContactNotConverged, FloorContact, FloorSolve
 from .linsolve import make_solver
 from .simulation import FEMSimulation
 from .simulation import SimulationDiverged as FEMDiverged
@@ -64,6 +67,8 @@ __all__ = ["PneumaticRobot"]
 LINEAR_MAX_DT = 0.02
 MAX_DT = 0.03
 NEWTON_TOL = 1e-5  # m: Newton's default tolerance beyond LINEAR_MAX_DT
+# m³: the inverse QP's volume unit (1 mm³; a cavity's window per 10 ms step is ~50 of them).
+VOLUME_UNIT = 1e-9
 MAX_CANDIDATE_ROUNDS = 4  # solves per step while nodes outside the candidates end under the floor
 
 
@@ -227,6 +232,7 @@ class PneumaticRobot:
         self.contact.reset()
         self._commanded = np.zeros(len(self.cavities))
         self._target = np.zeros(len(self.cavities))
+        self._last_change = np.zeros(len(self.cavities))  # m³: the last step's command change
         self.pressures = np.zeros(len(self.cavities))
         self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
         self.last_solve = None
@@ -258,16 +264,126 @@ class PneumaticRobot:
         except (FEMDiverged, ContactNotConverged) as err:
             raise SimulationDiverged(str(err)) from err
 
-    def _substep(self) -> None:
+    def step_inverse(self, solve: Callable[[InverseProblem], np.ndarray]) -> InverseProblem:
+        """One step of dt whose cavity volumes come from an inverse model.
+
+        The step is first solved with the volumes held at their commands; ``solve`` then
+        receives its :class:`InverseProblem` (effectors: the skeleton state points;
+        actuators: the cavities, displacement = volume growth, m³; effort = pressure
+        impulse h·p, Pa·s) and returns the volume growths, which become the commands,
+        clipped to the step's window (the rate limits around the held ones, within
+        [0, volume_max]). The step is then solved again with them, from the linearized
+        prediction, and committed.
+
+        Returns:
+            The problem that was solved.
+        """
+        problems: list[InverseProblem] = []
+
+        def volumes(result: FloorSolve, x, v, gradients, window, previous) -> np.ndarray:
+            problem = self._inverse_problem(result, x, v, gradients, window, previous)
+            problems.append(problem)
+            return np.clip(solve(problem), *problem.displacement_bounds.T)
+
+        try:
+            self._substep(volumes)
+        except (FEMDiverged, ContactNotConverged) as err:
+            raise SimulationDiverged(str(err)) from err
+        return problems[0]
+
+    def _inverse_problem(
+        self, result: FloorSolve, x, v, gradients, window, previous
+    ) -> InverseProblem:
+        """The step's linearization at the solve ``result`` (:meth:`step_inverse`), from its
+        own factorization; ``window`` (K, 2) the step's admissible volumes around the
+        ``previous`` commands (K,), m³.
+
+        The solve's H⁻¹Gᵀ (``FloorSolve.cavity_response``) is the step's sensitivity to
+        the pressures, the floor's barrier and friction as linearized at its solution (the
+        implicit-function theorem on the converged step: one back-substitution per
+        cavity, already made for its Schur complement). With λ = h p the pressure
+        impulses, Δv = Δv_free + H⁻¹Gᵀ λ and the volumes V = V_solved + h G H⁻¹Gᵀ (λ − λ_solved).
+        Cavity efforts are unbounded: the volumes are commanded (a pump drawing a cavity
+        below ambient where the body relaxes slower than the ramp), so only their window
+        binds.
+        """
         h = self.dt
-        self._commanded += np.clip(self._target - self._commanded, -self._rate * h, self._rate * h)
+        Y = result.cavity_response
+        solved = h * result.pressures
+        W_aa = h * (_cavity_rows(gradients, Y.shape[0]) @ Y)
+        W_aa = 0.5 * (W_aa + W_aa.T)
+        dv_free = result.velocity_change.ravel() - Y @ solved
+        effectors = self._state_map.matrix(self.mesh.n_nodes)
+        return InverseProblem(
+            effector_free=self._state_map(x + h * (v + dv_free.reshape(-1, 3))),
+            effector_response=h * (effectors @ Y),
+            actuator_free=self._commanded - W_aa @ solved,
+            actuator_response=W_aa,
+            displacement_bounds=window,
+            effort_bounds=np.tile([-np.inf, np.inf], (len(self.cavities), 1)),
+            commanded=previous,
+            displacement_unit=VOLUME_UNIT,
+        )
+
+    @property
+    def actuation(self) -> np.ndarray:
+        """(K,) the volume growths commanded this step, m³ (:attr:`commanded_volumes`)."""
+        return self.commanded_volumes
+
+    def _substep(self, inverse: Callable | None = None) -> None:
+        """One step of dt; ``inverse(result, x, v, gradients, window, previous)``, if given,
+        replaces the ramp (:meth:`step_inverse`): the step is solved with the volumes moving
+        on as over the last step (within this step's window: the linearization point
+        nearest what the inverse model will pick, so the second solve starts close), then
+        again with the volumes it returns."""
+        h = self.dt
+        previous = self._commanded.copy()
+        window = np.stack(
+            [
+                np.maximum(0.0, previous - self._rate * h),
+                np.minimum(self._high, previous + self._rate * h),
+            ],
+            axis=1,
+        )
+        if inverse is None:
+            self._commanded = np.clip(self._target, *window.T)
+        else:
+            self._commanded = np.clip(previous + self._last_change, *window.T)
         x, v = self.fem.positions, self.fem.velocities
         A, b = self.fem.linearize_step()
         predicted = x + h * v
         gaps = self.contact.gaps(predicted[self._contact_nodes])
         candidates = self._contact_nodes[gaps < self.margin]
         lagged_normal = self.contact.lagged_normals()
-        dv = np.zeros_like(x)
+        result, candidates, gradients = self._implicit_solve(
+            A, b, x, v, candidates, lagged_normal, np.zeros_like(x)
+        )
+        if inverse is not None:
+            commanded = inverse(result, x, v, gradients, window, previous)
+            # Start the second solve where the held one's linearization puts the new volumes.
+            Y = result.cavity_response
+            W_aa = self.dt * (_cavity_rows(gradients, Y.shape[0]) @ Y)
+            efforts = np.linalg.lstsq(W_aa, commanded - self._commanded, rcond=None)[0]
+            start = result.velocity_change + (Y @ efforts).reshape(-1, 3)
+            self._commanded = commanded
+            if self.newton_tol is not None:
+                A, b = self.fem.relinearize_step(start)
+            result, candidates, _ = self._implicit_solve(
+                A, b, x, v, candidates, lagged_normal, start
+            )
+        self._last_change = self._commanded - previous
+        self.last_solve = result
+        self.pressures = result.pressures.copy()
+        self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
+        self.contact_impulses[candidates] = result.impulses
+        self.fem.finish_step(velocity_change=result.velocity_change)
+
+    def _implicit_solve(self, A, b, x, v, candidates, lagged_normal, dv):
+        """The step's floor and cavity solve from the iterate ``dv`` (N, 3): once for the
+        linearly implicit step, Newton's iterations with ``newton_tol``. Returns the last
+        solve, the candidates it ended with and the cavities' gradients it used."""
+        h = self.dt
+        predicted = x + h * v
         for iteration in range(self.max_newton + 1):
             # The cavities' volumes linearized at the iterate's end-of-step positions.
             at = predicted + h * dv
@@ -277,7 +393,7 @@ class PneumaticRobot:
                 gradients.append((cavity.nodes, gradient))
                 ahead = float((gradient * (h * dv[cavity.nodes])).sum())
                 errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(at) + ahead)
-            if iteration:  # the same step again: its lagged normals, from the iterate
+            if iteration or dv.any():  # the same step again: its lagged normals, from dv
                 self.contact.restore_lagged(lagged_normal, dv.ravel())
             result, candidates = self._solve_floor(
                 A, b, x, v, candidates, gradients, np.array(errors), lagged_normal
@@ -295,11 +411,7 @@ class PneumaticRobot:
                 )
             A, b = self.fem.relinearize_step(dv)
         self.newton_iterations = iteration
-        self.last_solve = result
-        self.pressures = result.pressures.copy()
-        self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
-        self.contact_impulses[candidates] = result.impulses
-        self.fem.finish_step(velocity_change=dv)
+        return result, candidates, gradients
 
     def _solve_floor(self, A, b, x, v, candidates, gradients, errors, lagged_normal):
         """The floor contact's solve of A Δv = b, and the candidates it ended with."""
@@ -350,6 +462,7 @@ class PneumaticRobot:
             "robot": {
                 "_commanded": self._commanded.copy(),
                 "_target": self._target.copy(),
+                "_last_change": self._last_change.copy(),
                 "pressures": self.pressures.copy(),
                 "contact_impulses": self.contact_impulses.copy(),
             },
@@ -363,3 +476,11 @@ class PneumaticRobot:
         self.fem.restore_matrix(state["matrix"])
         self.contact.set_warm_state(state["warm"])
         self.__dict__.update(state["robot"])
+
+
+def _cavity_rows(gradients, n_dofs: int) -> np.ndarray:
+    """(K, n_dofs) G = ∂V/∂x, m², from the cavities' (nodes, (n, 3) gradient) pairs."""
+    G = np.zeros((len(gradients), n_dofs))
+    for i, (nodes, gradient) in enumerate(gradients):
+        G[i, (3 * nodes[:, None] + np.arange(3)).ravel()] = gradient.ravel()
+    return G

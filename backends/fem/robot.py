@@ -324,6 +324,7 @@ class FEMRobot:
             actuator_response=W_aa,
             displacement_bounds=window,
             effort_bounds=np.stack([effort_low, np.full(n_cables, np.inf)], axis=1),
+            commanded=strokes.copy(),
         )
 
     def _substep(self, inverse: Callable | None = None) -> None:
