@@ -403,11 +403,13 @@ class WalkForward(Task):
     gait: ClassVar[tuple[tuple[float, float, float], ...]] = GAIT
     characteristic_length: ClassVar[float] = 0.136  # m, the length along x
     outcome_key: ClassVar[str] = "forward_distance"
-    # The authors' transfer: Kp 0.5, the proxy moved onto the FEM's mass centre every 7
-    # steps, the actuation low-pass filtered at 0.3 (here per FEM step: without it the
-    # one-step QP drives the volumes bang-bang between their windows, every step).
-    transfer_gain: ClassVar[float] = 0.5
-    transfer_realign_every: ClassVar[int] = 7
+    # Transfer: no correction gain, the proxy realigned every env step, the actuation
+    # low-pass filtered at the authors' 0.3 per FEM step. The authors' Kp 0.5 and
+    # realignment every 7 steps walked the FEM far less than open loop: the correction's
+    # overshoot bends the legs past the gait; without the filter the one-step QP drives the
+    # volumes bang-bang between their windows (leaderboards/transfer.md).
+    transfer_gain: ClassVar[float] = 0.0
+    transfer_realign_every: ClassVar[int] = 1
     transfer_smoothing: ClassVar[float] = 0.3
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "spine_young": ("spine_*.young", "connector_*.young"),

@@ -213,6 +213,25 @@ def test_scripted_push_transferred_moves_the_fem_cube_toward_the_goal():
     assert np.mean(tracking) < 5e-3
 
 
+def test_scripted_gait_transferred_walks_the_fem_forward():
+    """The scripted gait's first five switches (rear legs, centre, front legs, rear legs
+    released) run through the closed loop walk the FEM forward by at least half what the
+    proxy walks (the reversed gait walks backward), and the FEM follows the realigned
+    proxy within 3 % of the robot's length. On a coarse mesh (resolution 0.75) to keep the
+    test short."""
+    env = gym.make("Multigait-Transfer-v0", fem_options={"resolution": 0.75})
+    policy = registry.load_agent("scripted").policy(gym.make("Multigait-Proxy-v0"))
+    obs, info = env.reset(seed=0)
+    policy.reset(0)
+    tracking = []
+    for _ in range(5):
+        obs, _, _, truncated, info = env.step(policy(obs))
+        assert not truncated, info.get("diverged_reason")
+        tracking.append(info["tracking_error"])
+    assert info["forward_distance"] > 0.5 * info["proxy_forward_distance"] > 0
+    assert max(tracking) < 0.03 * env.unwrapped.task.characteristic_length
+
+
 def test_cli_refuses_an_unknown_transfer_id(capsys):
     from softproxy_bench.cli import main
 
