@@ -267,13 +267,13 @@ class PneumaticRobot:
     def step_inverse(self, solve: Callable[[InverseProblem], np.ndarray]) -> InverseProblem:
         """One step of dt whose cavity volumes come from an inverse model.
 
-        The step is first solved with the volumes held at their commands; ``solve`` then
-        receives its :class:`InverseProblem` (effectors: the skeleton state points;
-        actuators: the cavities, displacement = volume growth, m³; effort = pressure
-        impulse h·p, Pa·s) and returns the volume growths, which become the commands,
-        clipped to the step's window (the rate limits around the held ones, within
-        [0, volume_max]). The step is then solved again with them, from the linearized
-        prediction, and committed.
+        The step is first solved with the volumes moving on as over the last step;
+        ``solve`` then receives its :class:`InverseProblem` (effectors: the skeleton state
+        points; actuators: the cavities, displacement = volume growth, m³; effort =
+        pressure impulse h·p, Pa·s) and returns the volume growths, which become the
+        commands, clipped to the step's window (the rate limits around the last commands,
+        within [0, volume_max]). The step is then solved again with them, from the
+        linearized prediction, and committed.
 
         Returns:
             The problem that was solved.
@@ -310,8 +310,7 @@ class PneumaticRobot:
         h = self.dt
         Y = result.cavity_response
         solved = h * result.pressures
-        W_aa = h * (_cavity_rows(gradients, Y.shape[0]) @ Y)
-        W_aa = 0.5 * (W_aa + W_aa.T)
+        W_aa = self._volume_response(result, gradients)
         dv_free = result.velocity_change.ravel() - Y @ solved
         effectors = self._state_map.matrix(self.mesh.n_nodes)
         return InverseProblem(
@@ -324,6 +323,13 @@ class PneumaticRobot:
             commanded=previous,
             displacement_unit=VOLUME_UNIT,
         )
+
+    def _volume_response(self, result: FloorSolve, gradients) -> np.ndarray:
+        """(K, K) W_aa = h G H⁻¹Gᵀ, m³/(Pa·s): the volumes' change per pressure impulse of
+        the solve ``result``, symmetrized against round-off."""
+        Y = result.cavity_response
+        W_aa = self.dt * (_cavity_rows(gradients, Y.shape[0]) @ Y)
+        return 0.5 * (W_aa + W_aa.T)
 
     @property
     def actuation(self) -> np.ndarray:
@@ -361,10 +367,9 @@ class PneumaticRobot:
         if inverse is not None:
             commanded = inverse(result, x, v, gradients, window, previous)
             # Start the second solve where the held one's linearization puts the new volumes.
-            Y = result.cavity_response
-            W_aa = self.dt * (_cavity_rows(gradients, Y.shape[0]) @ Y)
+            W_aa = self._volume_response(result, gradients)
             efforts = np.linalg.lstsq(W_aa, commanded - self._commanded, rcond=None)[0]
-            start = result.velocity_change + (Y @ efforts).reshape(-1, 3)
+            start = result.velocity_change + (result.cavity_response @ efforts).reshape(-1, 3)
             self._commanded = commanded
             if self.newton_tol is not None:
                 A, b = self.fem.relinearize_step(start)
