@@ -608,7 +608,12 @@ class FEMSimulation:
         fixed ones. Velocities become zero; time does not advance.
 
         Args:
-            tol: stop when ‖residual‖∞ <= tol × the largest applied nodal force.
+            tol: stop when ‖residual‖∞ <= tol × the largest applied nodal force (gravity
+                and external forces), or when a Newton step moves no node by more than
+                tol × the body's size (its bounding box's diagonal): quadratic convergence
+                leaves an error far below that step. The second criterion is the one that
+                ends an unloaded body's solve (a prescribed motion alone), whose applied
+                force is zero.
             max_iter: Newton iteration cap.
 
         Returns:
@@ -638,7 +643,11 @@ class FEMSimulation:
         state = self.elasticity.evaluate(x)
         residual = state.forces.ravel()[self.free_dofs] + applied
         norm = np.abs(residual).max()
-        scale = max(np.abs(applied).max(), norm, np.finfo(float).tiny)
+        # Not the residual after the jump: that scale loosens the tolerance by the jump's
+        # size (a clamp turned by 90° stopped micrometres short of the rigid pose) and
+        # never converges from equilibrium, where the residual is round-off.
+        scale = np.abs(applied).max()
+        step_tol = tol * float(np.linalg.norm(np.ptp(self.mesh.nodes, axis=0)))
         for iteration in range(max_iter + 1):
             if norm <= tol * scale:
                 self._x, self._v = x, np.zeros_like(x)
@@ -650,6 +659,11 @@ class FEMSimulation:
                 dx = self._newton_direction(state, residual, solver)
             if not np.isfinite(dx).all():
                 break
+            if np.abs(dx).max() <= step_tol:
+                x = x.copy()
+                x.ravel()[self.free_dofs] += dx
+                self._x, self._v = x, np.zeros_like(x)
+                return iteration + 1
             # Backtrack until the total potential or the residual decreases: the potential
             # is the merit (a large first step may raise the residual and still be good),
             # the residual decides near convergence, where the potential is flat to round-off.

@@ -87,3 +87,18 @@ def test_prescribed_base_displacement_moves_the_body_rigidly():
     sim.set_fixed_positions(mesh.nodes[fixed] + shift)
     sim.solve_static()
     np.testing.assert_allclose(sim.positions, mesh.nodes + shift, atol=1e-12)
+
+
+def test_prescribed_base_rotation_moves_the_body_rigidly_and_stays_converged():
+    """No gravity, the clamped face turned by 90°: the body follows as a rigid body to
+    round-off (a convergence scaled by the jump's own residual stopped 0.2 µm from it on
+    this mesh, 32 µm on a finer one), and solving again from that equilibrium converges at
+    once (that scale raised SimulationDiverged there)."""
+    mesh = TetMesh.box(size=(LENGTH, SIDE, SIDE), cells=(20, 2, 2))
+    fixed = mesh.nodes[:, 0] < 1e-9
+    sim = FEMSimulation(mesh, MATERIAL, fixed=fixed, gravity=(0, 0, 0))
+    quarter = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # about y
+    sim.set_fixed_positions(mesh.nodes[fixed] @ quarter.T)
+    sim.solve_static()
+    np.testing.assert_allclose(sim.positions, mesh.nodes @ quarter.T, atol=1e-9)
+    assert sim.solve_static() <= 1
