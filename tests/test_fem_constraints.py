@@ -12,6 +12,8 @@ from softproxy_bench.backends.fem.contact import (
     add_floor_contacts,
     solve_constraints,
 )
+from softproxy_bench.backends.fem.floor_contact import FloorContact
+from softproxy_bench.backends.fem.linsolve import make_solver
 from softproxy_bench.backends.fem.robot import FEMRobot
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
@@ -58,6 +60,45 @@ def test_block_slides_above_friction_angle(theta):
     t = 0.4
     expected = 0.5 * 9.81 * (np.sin(np.radians(theta)) - MU * np.cos(np.radians(theta))) * t**2
     assert slide_on_incline(theta, t) == pytest.approx(expected, rel=0.05)
+
+
+def slide_on_barrier_floor(theta_deg: float, duration: float = 0.4) -> float:
+    """As :func:`slide_on_incline` on the floating bodies' floor (IPC barrier, smoothed
+    friction, :class:`FloorContact`), the block set on it at rest at t = 0: its first step
+    has no lagged normal impulse to bound friction with."""
+    mesh = TetMesh.box(size=(0.02, 0.02, 0.01), cells=(3, 3, 2))
+    sim = FEMSimulation(mesh, Material(young=1e6, poisson=0.3, density=1000.0), dt=0.01)
+    A, _ = sim.linearize_step()
+    sim.reset()
+    contact = FloorContact(mesh.n_nodes, A, sim.dt, make_solver(None), height=0.0, mu=MU)
+    theta = np.radians(theta_deg)
+    sim.gravity = 9.81 * np.array([np.sin(theta), 0.0, -np.cos(theta)])
+    nodes = np.unique(mesh.boundary_faces())
+    start = sim.positions[:, 0].mean()
+    for _ in range(round(duration / sim.dt)):
+        A, b = sim.linearize_step()
+        x, v = sim.positions, sim.velocities
+        candidates = nodes[x[nodes, 2] + sim.dt * v[nodes, 2] < 1e-3]
+        result = contact.solve(A, b, x, v, sim.dt, candidates)
+        sim.finish_step(velocity_change=result.velocity_change)
+    return sim.positions[:, 0].mean() - start
+
+
+@pytest.mark.parametrize("theta", [20.0, 25.6])
+def test_barrier_floor_holds_a_block_set_on_it_below_the_friction_angle(theta):
+    """From the first contact step: only the smoothed friction's creep (ε_v = 0.1 mm/s),
+    under 0.1 mm in 0.4 s (a first step without friction slid 0.65 and 5.0 mm)."""
+    assert abs(slide_on_barrier_floor(theta)) < 1e-4
+
+
+@pytest.mark.parametrize("theta", [27.6, 35.0])
+def test_barrier_floor_slides_a_block_set_on_it_as_coulomb(theta):
+    """Above the friction angle, from the first contact step: a = g (sin θ − μ cos θ) within
+    5 % (measured +1.3 % and +1.1 %; a first step without friction over-slid +109 % at
+    27.6°)."""
+    t = 0.4
+    expected = 0.5 * 9.81 * (np.sin(np.radians(theta)) - MU * np.cos(np.radians(theta))) * t**2
+    assert slide_on_barrier_floor(theta, t) == pytest.approx(expected, rel=0.05)
 
 
 @pytest.fixture(scope="module")

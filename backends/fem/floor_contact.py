@@ -140,6 +140,10 @@ class FloorContact:
         max_chord: cap on chord steps in a row; 0 turns them off (pure Newton). A chord
             step (a back-substitution and a gradient, ~2.5 ms at resolution 1) costs a
             tenth of a factorization and its solve (~24 ms): 8 before a new factorization.
+        lag_rounds: solves again, at most, while the friction bound of a node that just
+            touched (no lagged normal impulse) still moves by more than ``lag_tol`` of the
+            largest such bound: that bound is then the step's own μ λ_z, not zero.
+        lag_tol: relative tolerance of those rounds.
     """
 
     def __init__(
@@ -157,6 +161,8 @@ class FloorContact:
         barrier_stiffness: float = 0.1,
         chord_tol: float = 1e-5,
         max_chord: int = 8,
+        lag_rounds: int = 4,
+        lag_tol: float = 0.01,
     ) -> None:
         if matrix.shape != (3 * n_nodes, 3 * n_nodes):
             raise ValueError("FloorContact needs every DOF free (a floating body)")
@@ -168,6 +174,7 @@ class FloorContact:
             raise ValueError(f"dhat must be > 0 m, got {dhat}")
         self.dhat, self.xtol, self.max_iter = float(dhat), float(xtol), max_iter
         self.chord_tol, self.max_chord = float(chord_tol), int(max_chord)
+        self.lag_rounds, self.lag_tol = int(lag_rounds), float(lag_tol)
         if not barrier_stiffness > 0:
             raise ValueError(f"barrier_stiffness must be > 0, got {barrier_stiffness}")
         # κ (N/m): h²κ b''(d̂/2) = barrier_stiffness × the mean diagonal of A on the normal
@@ -321,63 +328,77 @@ class FloorContact:
         # first that does not falls back to a new factorization. After a typical first
         # Newton step (a few µm) this replaces Newton's second and confirming
         # factorizations.
-        chord = self._factored and self.max_chord > 0
-        fresh = True  # the Schur part of the factorization in use is still to be made
-        last = 2.0 * self.chord_tol  # the size of "the step before": the first may be chord_tol
+        # A node without a lagged normal impulse (it just touched) has no friction bound
+        # yet: its bound is iterated on this step's own normal impulse instead, until it
+        # holds within ``lag_tol`` (a block set on an incline from rest otherwise slides
+        # freely for a step, and over-slides near the threshold).
+        touched = self._normal[c] == 0.0
         iterations = 0
-        while True:
-            d, rhs, b2, hessian = gradient_terms(dv)
-            if chord:
-                for _ in range(self.max_chord):
-                    delta, p = newton_step(rhs, fresh)
-                    fresh = False
-                    size = h * np.abs(delta).max()
-                    if not size <= 0.5 * last:
+        for lag_round in range(self.lag_rounds + 1):
+            chord = self._factored and self.max_chord > 0
+            fresh = True  # the Schur part of the factorization in use is still to be made
+            last = 2.0 * self.chord_tol  # the size of "the step before": the first may be chord_tol
+            while True:
+                d, rhs, b2, hessian = gradient_terms(dv)
+                if chord:
+                    for _ in range(self.max_chord):
+                        delta, p = newton_step(rhs, fresh)
+                        fresh = False
+                        size = h * np.abs(delta).max()
+                        if not size <= 0.5 * last:
+                            break
+                        trial = dv + delta
+                        if (d0 + h * trial[zdof] <= 0.1 * d).any():  # nearing the floor
+                            break
+                        dv, pressures, last = trial, p, size
+                        if size <= self.xtol:
+                            break
+                        d, rhs, b2, hessian = gradient_terms(dv)
+                    if last <= self.xtol:
                         break
-                    trial = dv + delta
-                    if (d0 + h * trial[zdof] <= 0.1 * d).any():  # nearing the floor
-                        break
-                    dv, pressures, last = trial, p, size
-                    if size <= self.xtol:
-                        break
-                    d, rhs, b2, hessian = gradient_terms(dv)
-                if last <= self.xtol:
-                    break
-            iterations += 1
-            if iterations > self.max_iter:
-                raise ContactNotConverged(
-                    f"floor contact: Newton not converged after {self.max_iter} factorizations "
-                    f"({len(c)} candidates); raise max_iter"
+                iterations += 1
+                if iterations > self.max_iter:
+                    raise ContactNotConverged(
+                        f"floor contact: Newton not converged after {self.max_iter} factorizations "
+                        f"({len(c)} candidates); raise max_iter"
+                    )
+                C.data[:] = A.data
+                C.data[self._blocks[c].reshape(-1)] += hessian.reshape(-1)
+                C.data[self._diagonal[zdof]] += kappa * h * h * b2
+                self.solver.factorize(C)
+                self._factored = True
+                delta, pressures = newton_step(rhs, fresh=True)
+                fresh = False
+                if not np.isfinite(delta).all():
+                    raise ContactNotConverged("floor contact: non-finite velocities")
+                # Stay above the floor: at most 90 % of the way to it in one step.
+                down = delta[zdof] < 0
+                alpha = min(
+                    1.0, 0.9 * float(np.min(d[down] / (-h * delta[zdof][down]), initial=np.inf))
                 )
-            C.data[:] = A.data
-            C.data[self._blocks[c].reshape(-1)] += hessian.reshape(-1)
-            C.data[self._diagonal[zdof]] += kappa * h * h * b2
-            self.solver.factorize(C)
-            self._factored = True
-            delta, pressures = newton_step(rhs, fresh=True)
-            fresh = False
-            if not np.isfinite(delta).all():
-                raise ContactNotConverged("floor contact: non-finite velocities")
-            # Stay above the floor: at most 90 % of the way to it in one step.
-            down = delta[zdof] < 0
-            alpha = min(
-                1.0, 0.9 * float(np.min(d[down] / (-h * delta[zdof][down]), initial=np.inf))
-            )
-            on_rows = not k or np.abs(h * (G @ dv) - errors).max() <= 1e-9 * max(
-                np.abs(errors).max(), 1e-15
-            )
-            if on_rows:  # δ stays on the cavity rows and descends E: backtrack on E
-                e0 = energy(dv)
-                slack = 1e-12 * abs(e0)
-                while alpha > 1e-6 and energy(dv + alpha * delta) > e0 + slack:
-                    alpha *= 0.5
-            size = h * np.abs(delta).max()
-            if size <= self.xtol:  # converged, whatever round-off lets E do
-                dv = dv + delta
+                on_rows = not k or np.abs(h * (G @ dv) - errors).max() <= 1e-9 * max(
+                    np.abs(errors).max(), 1e-15
+                )
+                if on_rows:  # δ stays on the cavity rows and descends E: backtrack on E
+                    e0 = energy(dv)
+                    slack = 1e-12 * abs(e0)
+                    while alpha > 1e-6 and energy(dv + alpha * delta) > e0 + slack:
+                        alpha *= 0.5
+                size = h * np.abs(delta).max()
+                if size <= self.xtol:  # converged, whatever round-off lets E do
+                    dv = dv + delta
+                    break
+                dv = dv + alpha * delta
+                chord = alpha == 1.0 and size <= self.chord_tol and self.max_chord > 0
+                last = size
+            if not touched.any():
                 break
-            dv = dv + alpha * delta
-            chord = alpha == 1.0 and size <= self.chord_tol and self.max_chord > 0
-            last = size
+            lam_n = -h * kappa * _barrier(d0 + h * dv[zdof], self.dhat)[1]
+            new = self.mu * lam_n[touched]
+            change = np.abs(new - bound[touched]).max()
+            if lag_round == self.lag_rounds or change <= self.lag_tol * max(new.max(), 1e-300):
+                break
+            bound[touched] = new
         d = d0 + h * dv[zdof]
         lam_n = -h * kappa * _barrier(d, self.dhat)[1]
         _, friction, _ = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
