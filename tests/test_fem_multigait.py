@@ -37,8 +37,10 @@ def test_resting_body_is_carried_by_the_floor_within_the_barrier_gap():
 
 def test_friction_impulses_stay_in_the_coulomb_cone():
     """During inflation (rear legs, then the centre) every contact impulse satisfies
-    ‖λ_t‖ ≤ μ λ_z of its lagged normal impulse, and λ_z ≥ 0."""
+    ‖λ_t‖ ≤ μ λ_z of its lagged normal impulse, or, for a node that just touched (none
+    lagged), of this step's own within the lag iteration's tolerance; and λ_z ≥ 0."""
     task, sim = robot()
+    mu, lag_tol = task.design.friction, sim.contact.lag_tol
     for action in GAIT[:2]:
         sim.actuate(task.command(np.asarray(action), "fem"))
         for _ in range(round(0.6 / DT)):
@@ -47,8 +49,12 @@ def test_friction_impulses_stay_in_the_coulomb_cone():
             solve = sim.last_solve
             impulses = sim.contact_impulses
             tangential = np.hypot(impulses[:, 0], impulses[:, 1])
-            assert np.all(impulses[:, 2] >= 0)
-            assert np.all(tangential <= task.design.friction * lagged * (1 + 1e-9) + 1e-15)
+            normal = impulses[:, 2]
+            assert np.all(normal >= 0)
+            touched = lagged == 0.0
+            own = normal + lag_tol * normal[touched].max(initial=0.0)
+            bound = np.where(touched, own, lagged)
+            assert np.all(tangential <= mu * bound * (1 + 1e-9) + 1e-15)
             assert solve.iterations <= sim.contact.max_iter
 
 
