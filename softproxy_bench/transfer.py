@@ -60,7 +60,8 @@ class TransferEnv(gym.Env):
         task: task name (entry point of ``softproxy_bench.tasks``).
         backend: the proxy's backend; None for the default (``mujoco``).
         kp: correction gain Kp toward the FEM's lag, ≥ 0; None: the task's
-            ``transfer_gain`` (the authors': Trunk 0.3, Multigait 0.5).
+            ``transfer_gain`` (Trunk 0.3, the authors'; Multigait 0, where their 0.5
+            overshoots the legs).
         realign_every: env steps between realignments, ≥ 1; None: the task's
             ``transfer_realign_every``.
         smoothing: low-pass factor α ∈ (0, 1] on the QP's actuation, per FEM step:
