@@ -1,6 +1,6 @@
 """The Trunk robot and its CubePush task (the paper's robot, SI units).
 
-Choices beyond the reference, written down here as the brief asks:
+Where this model departs from the authors' scene, and why:
 
 - The cube starts resting on the floor (centre y = floor + 0.04 m) rather than 5 mm above
   it as in the authors' scene, so an episode does not begin with a drop.
