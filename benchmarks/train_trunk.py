@@ -91,9 +91,7 @@ SCRATCH_COLUMNS = (
 
 
 class FinalInfo(gym.Wrapper):
-    """Keeps the last ``info`` of every episode: ``evaluate`` reports means only and drops
-    diverged episodes (they have no ``distance``) from them; this gives the median and the
-    divergence count and reasons."""
+    """Keeps the last ``info`` of every episode, for the divergences' reasons."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -107,17 +105,16 @@ class FinalInfo(gym.Wrapper):
 
 
 def scored(env: FinalInfo, policy: Any, episodes: int, seed: int, name: str) -> dict[str, Any]:
-    """:func:`evaluate` plus the median final distance and the diverged episodes."""
+    """:func:`evaluate`'s figures plus why the diverged episodes diverged."""
     env.finals = []
     result = evaluate(env, policy, episodes, seed, name=name)
-    distances = [f["distance"] for f in env.finals if "distance" in f]
     reasons = collections.Counter(
         str(f.get("diverged_reason", "?")) for f in env.finals if f.get("diverged")
     )
     return {
         "policy": name,
         "success_rate": result.success_rate,
-        "median_final_distance": float(np.median(distances)) if distances else float("nan"),
+        "median_final_distance": result.median_final_distance,
         "mean_final_distance": result.mean_final_distance,
         "mean_return": result.mean_return,
         "mean_length": result.mean_length,

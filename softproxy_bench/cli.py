@@ -120,6 +120,17 @@ def _policy_for(args: argparse.Namespace, env: gym.Env) -> tuple[evaluation.Poli
     )
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (argparse names the argument in its error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     env = gym.make(args.env_id, **({"backend": args.backend} if args.backend else {}))
     try:
@@ -305,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_cmd_train)
     evaluate = commands.add_parser(
-        "evaluate", help="success rate and final distance of a policy on seeded episodes"
+        "evaluate", help="success, final outcome (mean, median) and divergences on seeded episodes"
     )
     evaluate.add_argument("env_id", help="environment ID, e.g. Trunk-Proxy-v0")
     evaluate.add_argument("--policy", default=None, help="policy file (.npz with its .json card)")
@@ -313,8 +324,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--agent", default=None, help="agent to evaluate (scripted, random, or a learner's shipped)"
     )
     evaluate.add_argument("--backend", default=None, help="backend name (default: the ID's)")
-    evaluate.add_argument("--episodes", type=int, default=50)
-    evaluate.add_argument("--seed", type=int, default=0, help="episodes use seed … seed+N-1")
+    evaluate.add_argument(
+        "--episodes", type=_positive_int, default=50, help="episodes, >= 1 (default 50)"
+    )
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        default=10_000,
+        help="episodes use seed … seed+N-1 (default 10000, the leaderboards' held-out seeds)",
+    )
     evaluate.set_defaults(func=_cmd_evaluate)
     calibrate = commands.add_parser(
         "calibrate", help="fit a proxy's parameters to the FEM (optuna); write tasks/params/"

@@ -30,6 +30,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from softproxy_bench.task import check_integer
+
 __all__ = [
     "CARD_FORMAT",
     "EvaluationResult",
@@ -175,11 +177,16 @@ class EvaluationResult:
     """Scores of one policy on ``episodes`` seeded episodes (seeds seed … seed+episodes−1).
 
     Attributes:
-        success_rate: fraction of episodes that ended in success.
+        env_id, backend: the environment and its backend's name.
+        success_rate: fraction of episodes that ended in success; a diverged episode is a
+            failure. 0 for a task without a success state (its ``has_success`` False).
         mean_return, mean_length: per episode (length in env steps).
-        final: mean over episodes of every numeric scalar the task reports in ``info`` at
-            the last step (e.g. ``distance`` in m for the Trunk).
+        final, final_median: mean and median over episodes of every numeric scalar the
+            task reports in ``info`` at the last valid step (e.g. ``distance`` in m for the
+            Trunk); a diverged episode's are those of the step before it diverged.
         diverged: number of episodes ended by a diverged simulation.
+        outcome_key: the task's ``outcome_key``, the ``final`` entry (m) it is judged by.
+        has_success: whether the task has a success state (the Multigait only walks).
     """
 
     env_id: str
@@ -192,15 +199,66 @@ class EvaluationResult:
     final: dict[str, float]
     diverged: int
     successes: tuple[bool, ...] = ()
+    backend: str = ""
+    outcome_key: str = ""
+    has_success: bool = True
+    final_median: dict[str, float] = field(default_factory=dict)
 
     @property
     def mean_final_distance(self) -> float:
+        """Mean final cube–goal distance, m (NaN for a task without ``distance``)."""
         return self.final.get("distance", float("nan"))
+
+    @property
+    def median_final_distance(self) -> float:
+        """Median final cube–goal distance, m (NaN for a task without ``distance``)."""
+        return self.final_median.get("distance", float("nan"))
 
     def as_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["successes"] = list(self.successes)
         return data
+
+
+# The env's own entries of ``info``; the others are the task's figures.
+_ENV_KEYS = frozenset({"sim_time", "is_success", "diverged", "diverged_reason"})
+
+
+def _figures(info: dict[str, Any]) -> dict[str, float]:
+    """The task's numeric scalars in a step's ``info``."""
+    return {
+        key: float(value)
+        for key, value in info.items()
+        if key not in _ENV_KEYS
+        and isinstance(value, (int, float, np.floating, np.integer))
+        and not isinstance(value, (bool, np.bool_))
+    }
+
+
+def _episode(env: gym.Env, policy: Policy, seed: int) -> tuple[float, int, bool, bool, dict]:
+    """One episode: return, length, success, diverged and the last valid step's figures."""
+    obs, info = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(seed)
+    figures = _figures(info)
+    total, steps = 0.0, 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        total += float(reward)
+        steps += 1
+        diverged = bool(info.get("diverged", False))
+        # A diverged step's info has no task keys: the episode ends where it last was
+        # valid, so that a policy that flings the cube is scored on it, not left out.
+        if not diverged:
+            figures = _figures(info)
+        if terminated or truncated:
+            break
+    success = bool(info.get("is_success", False)) and not diverged
+    return total, steps, success, diverged, figures
+
+
+def _statistic(values: list[float], reduce: Callable[[list[float]], Any]) -> float:
+    return float(reduce(values)) if values else float("nan")
 
 
 def evaluate(
@@ -212,40 +270,29 @@ def evaluate(
     backend: str | None = None,
     env_kwargs: dict[str, Any] | None = None,
 ) -> EvaluationResult:
-    """Run ``policy`` for ``episodes`` episodes reset with seeds ``seed + i``.
+    """Run ``policy`` for ``episodes`` (≥ 1) episodes reset with seeds ``seed + i``.
 
     Deterministic for a fixed seed when the policy is (the env's reset is). ``env`` is an
     env or a registered ID (then built with ``backend`` and ``env_kwargs`` and closed).
+    Raises ValueError for fewer than one episode (TypeError for a non-integer).
     """
+    episodes = check_integer("episodes", episodes, 1)
     own = isinstance(env, str)
     env_id = env if own else (env.spec.id if env.spec is not None else type(env).__name__)
     if own:
         env = make_env(env, backend, env_kwargs)
+    task = getattr(env.unwrapped, "task", None)
     returns, lengths, successes, diverged = [], [], [], 0
     finals: dict[str, list[float]] = {}
     try:
         for i in range(episodes):
-            obs, info = env.reset(seed=seed + i)
-            if hasattr(policy, "reset"):
-                policy.reset(seed + i)
-            total, steps = 0.0, 0
-            while True:
-                obs, reward, terminated, truncated, info = env.step(policy(obs))
-                total += float(reward)
-                steps += 1
-                if terminated or truncated:
-                    break
+            total, steps, success, crashed, figures = _episode(env, policy, seed + i)
             returns.append(total)
             lengths.append(steps)
-            successes.append(bool(info.get("is_success", False)))
-            diverged += bool(info.get("diverged", False))
-            for key, value in info.items():
-                if key in ("is_success", "diverged", "sim_time"):
-                    continue
-                if isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(
-                    value, bool
-                ):
-                    finals.setdefault(key, []).append(float(value))
+            successes.append(success)
+            diverged += crashed
+            for key, value in figures.items():
+                finals.setdefault(key, []).append(value)
     finally:
         if own:
             env.close()
@@ -254,31 +301,44 @@ def evaluate(
         policy=name or getattr(policy, "name", type(policy).__name__),
         episodes=episodes,
         seed=seed,
-        success_rate=float(np.mean(successes)) if successes else float("nan"),
-        mean_return=float(np.mean(returns)) if returns else float("nan"),
-        mean_length=float(np.mean(lengths)) if lengths else float("nan"),
-        final={k: float(np.mean(v)) for k, v in sorted(finals.items())},
+        success_rate=_statistic(successes, np.mean),
+        mean_return=_statistic(returns, np.mean),
+        mean_length=_statistic(lengths, np.mean),
+        final={k: _statistic(v, np.mean) for k, v in sorted(finals.items())},
         diverged=diverged,
         successes=tuple(successes),
+        backend=getattr(env.unwrapped, "backend_name", ""),
+        outcome_key=getattr(task, "outcome_key", ""),
+        has_success=getattr(task, "has_success", True),
+        final_median={k: _statistic(v, np.median) for k, v in sorted(finals.items())},
     )
 
 
+def _mm(value: float) -> str:
+    return f"{1000 * value:.2f}"
+
+
 def markdown_table(results: Sequence[EvaluationResult]) -> str:
-    """A markdown table of results: success, final distance (Trunk) or distance walked
-    (Multigait), return, length."""
-    walked = any("forward_distance" in r.final for r in results)
-    label = "walked (mm)" if walked else "final distance (mm)"
-    lines = [
-        f"| policy | env | episodes (seeds) | success | {label} | return | length |",
-        "|---|---|---|---|---|---|---|",
-    ]
+    """A markdown table of results: policy, env, backend, seeds, success (for a task that
+    has a success state), mean and median final outcome (``outcome_key``, mm), diverged
+    episodes, return, length. A cell that does not apply to a row's task is "–"."""
+    show_success = any(r.has_success for r in results)
+    keys = list(dict.fromkeys(r.outcome_key for r in results if r.outcome_key))
+    header = ["policy", "env", "backend", "episodes (seeds)"]
+    header += ["success"] if show_success else []
+    for key in keys:
+        header += [f"{key} mean (mm)", f"{key} median (mm)"]
+    header += ["diverged", "return", "length"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in results:
-        seeds = f"{r.episodes} ({r.seed}–{r.seed + r.episodes - 1})"
-        distance = (
-            r.final.get("forward_distance", float("nan")) if walked else r.mean_final_distance
-        )
-        lines.append(
-            f"| {r.policy} | {r.env_id} | {seeds} | {100 * r.success_rate:.0f} % | "
-            f"{1000 * distance:.2f} | {r.mean_return:.4f} | {r.mean_length:.1f} |"
-        )
+        cells = [r.policy, r.env_id, r.backend or "–"]
+        cells.append(f"{r.episodes} ({r.seed}–{r.seed + r.episodes - 1})")
+        if show_success:
+            cells.append(f"{100 * r.success_rate:.0f} %" if r.has_success else "–")
+        for key in keys:
+            own = key == r.outcome_key
+            figures = (r.final.get(key, float("nan")), r.final_median.get(key, float("nan")))
+            cells += [_mm(v) for v in figures] if own else ["–", "–"]
+        cells += [str(r.diverged), f"{r.mean_return:.4f}", f"{r.mean_length:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -139,6 +139,8 @@ class Task(abc.ABC):
             :mod:`~softproxy_bench.params` name patterns (fnmatch) scaled together.
         outcome_key: the ``info`` key, in m, that an episode's outcome is quoted by (its
             value at the episode's end): transfer compares FEM and proxy on it.
+        has_success: whether the task has a success state that ends an episode (a task
+            without one, such as walking, is quoted by its outcome alone).
         transfer_gain: the transfer's default correction gain Kp toward the FEM's lag.
         transfer_realign_every: the transfer's default env steps between realignments.
         transfer_smoothing: the transfer's default low-pass factor α ∈ (0, 1] on the
@@ -152,6 +154,7 @@ class Task(abc.ABC):
     characteristic_length: ClassVar[float]
     calibration_groups: ClassVar[dict[str, tuple[str, ...]]] = {}
     outcome_key: ClassVar[str]
+    has_success: ClassVar[bool] = True
     transfer_gain: ClassVar[float] = 0.3
     transfer_realign_every: ClassVar[int] = 1
     transfer_smoothing: ClassVar[float] = 1.0

@@ -403,6 +403,7 @@ class WalkForward(Task):
     gait: ClassVar[tuple[tuple[float, float, float], ...]] = GAIT
     characteristic_length: ClassVar[float] = 0.136  # m, the length along x
     outcome_key: ClassVar[str] = "forward_distance"
+    has_success: ClassVar[bool] = False  # it walks as far as it can
     # Transfer: no correction gain, the proxy realigned every env step, the actuation
     # low-pass filtered at the authors' 0.3 per FEM step. The authors' Kp 0.5 and
     # realignment every 7 steps walked the FEM far less than open loop: the correction's
