@@ -5,7 +5,8 @@
 
 ``SCRIPTED`` maps a robot name to its heuristic; the ``scripted`` agent picks the entry for
 the environment's robot. The Multigait robot's gait cycle (a fixed periodic sequence of
-cavity inflations) is :class:`MultigaitGait`.
+cavity inflations) is :class:`MultigaitGait`. The heuristics act in the proxy's action
+layout: on a FEM ID, make the env with ``command="configuration"``.
 """
 
 from __future__ import annotations
@@ -85,6 +86,13 @@ class TrunkPush:
     def __init__(self, env: gym.Env) -> None:
         task = env.unwrapped.task
         design = task.design
+        layout = (design.n_configuration,)
+        if env.action_space.shape != layout:
+            # The FEM's actuation layout (cable strokes) would fail only at the first step.
+            raise ValueError(
+                f"TrunkPush acts in the proxy's action layout {layout}, this env takes "
+                f"{env.action_space.shape}: make a FEM env with command='configuration'"
+            )
         self.half = [beam.length for beam in design.beams]
         dofs = design.bending_dofs
         # Command order: base half +y, base half +z, tip half +y, tip half +z, base.
@@ -202,6 +210,9 @@ class ScriptedAgent:
     """The ``scripted`` agent: the robot's hand-written heuristic from :data:`SCRIPTED`."""
 
     trainable: ClassVar[bool] = False
+    #: Its policies act in the proxy's action layout: a FEM env for them is made with
+    #: ``command="configuration"`` (the command line does so).
+    proxy_layout: ClassVar[bool] = True
 
     @staticmethod
     def policy(env: gym.Env, seed: int = 0, **_: Any) -> Any:

@@ -8,13 +8,76 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from softproxy_bench import evaluation, registry
+from softproxy_bench.design import RobotDesign
+from softproxy_bench.simulation import Fidelity
 
 __all__ = ["main"]
+
+#: Where ``calibrate`` writes unless told (relative to the working directory): a fit must
+#: not replace the installed package's record unless asked to (``--ship``).
+CALIBRATION_OUT = Path("calibration")
+
+
+class _BadInput(Exception):
+    """Bad input on the command line: ``main`` prints it as one line, exit status 2."""
+
+
+def _env_entry(env_id: str) -> tuple[str, Fidelity]:
+    """(task name, fidelity) of an environment ID; refuses a transfer ID or an unknown one."""
+    ids = registry.env_ids()
+    if env_id in ids:
+        return ids[env_id]
+    if env_id in registry.transfer_ids():
+        raise _BadInput(f"{env_id} is a transfer ID: run it with `softproxy transfer {env_id}`")
+    raise _BadInput(f"unknown environment ID {env_id!r}; use one of {sorted(ids)} (softproxy list)")
+
+
+def _transfer_id(task_name: str) -> str | None:
+    """The task's transfer ID, if it has one."""
+    return next((id_ for id_, task in registry.transfer_ids().items() if task == task_name), None)
+
+
+def _check_backend(backend: str | None, fidelity: Fidelity, design: RobotDesign, what: str) -> None:
+    """Refuse a ``--backend`` that is not an installed backend of the fidelity that builds
+    the design (before an env or a reference is built)."""
+    names = registry.backend_names(fidelity, design)
+    if backend is not None and backend not in names:
+        raise _BadInput(
+            f"--backend {backend!r} cannot run {what}; installed {fidelity} backends that "
+            f"can: {names}"
+        )
+
+
+def _agent(name: str) -> Any:
+    """The installed agent ``--agent NAME``."""
+    plugins = registry.agents()
+    if name not in plugins:
+        raise _BadInput(f"--agent {name!r} is not installed; use one of {sorted(plugins)}")
+    return plugins[name].loaded
+
+
+def _policy_file(path: str) -> str:
+    """``--policy PATH``, which must exist (its card is checked on loading)."""
+    if not Path(path).is_file():
+        raise _BadInput(
+            f"--policy {path}: no such file; give a policy file (.npz with its .json card)"
+        )
+    return path
+
+
+def _shipped_agent(env_id: str) -> tuple[Any, str] | None:
+    """The agent that ships a policy for the ID, and its name, if one does."""
+    for name, plugin in sorted(registry.agents().items()):
+        shipped = getattr(plugin.loaded, "shipped", None)
+        if shipped is not None and env_id in shipped():
+            return plugin.loaded, name
+    return None
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -34,6 +97,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
+    task_name, fidelity = _env_entry(args.env_id)
+    _check_backend(args.backend, fidelity, registry.task_design(task_name), args.env_id)
     env = gym.make(args.env_id, **({"backend": args.backend} if args.backend else {}))
     sim = env.unwrapped.simulation
     recorder = None
@@ -81,11 +146,33 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fem_training_refusal(env_id: str, task_name: str) -> str:
+    """Why ``train`` refuses a FEM ID, and what to run instead."""
+    message = (
+        f"{env_id} is a FEM ID, and training on the FEM would take days (a second or more "
+        "per env step)"
+    )
+    proxy_id = registry.env_id(task_name, "proxy")
+    if proxy_id not in registry.env_ids():
+        return f"{message}; train on a proxy ID (softproxy list)"
+    message = f"{message}: train on {proxy_id}"
+    transfer_id = _transfer_id(task_name)
+    if transfer_id is not None:
+        message += f", then run it on the FEM with `softproxy transfer {transfer_id} --policy PATH`"
+    return message
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
-    agent = registry.load_agent(args.agent)
+    task_name, fidelity = _env_entry(args.env_id)
+    if fidelity == "fem":
+        raise _BadInput(_fem_training_refusal(args.env_id, task_name))
+    agent = _agent(args.agent)
     if not getattr(agent, "trainable", False):
-        print(f"softproxy: error: agent {args.agent!r} does not learn", file=sys.stderr)
-        return 2
+        learners = sorted(
+            n for n, p in registry.agents().items() if getattr(p.loaded, "trainable", False)
+        )
+        raise _BadInput(f"--agent {args.agent!r} does not learn; use one of {learners}")
+    _check_backend(args.backend, fidelity, registry.task_design(task_name), args.env_id)
     out = args.out or f"runs/{args.env_id}-{args.agent}-s{args.seed}"
     path = agent.train(
         args.env_id,
@@ -101,23 +188,28 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _policy_for(args: argparse.Namespace, env: gym.Env) -> tuple[evaluation.Policy, str]:
-    """The policy to evaluate: --policy PATH (its card names the agent), --agent NAME, or
-    the strategy shipped for the ID."""
+def _policy_source(args: argparse.Namespace, env_id: str) -> tuple[Any, str, str | None]:
+    """The agent giving the policy to evaluate, its name for the table and its policy
+    file: --policy PATH (its card names the agent), --agent NAME, or the strategy shipped
+    for the ID. Checked before any env is built."""
     if args.policy:
-        card = evaluation.PolicyCard.load(args.policy)
-        agent = registry.load_agent(card.agent)
-        return agent.policy(env, seed=args.seed, path=args.policy), f"{card.agent} ({args.policy})"
+        card = evaluation.PolicyCard.load(_policy_file(args.policy))
+        return registry.load_agent(card.agent), f"{card.agent} ({args.policy})", args.policy
     if args.agent:
-        agent = registry.load_agent(args.agent)
-        return agent.policy(env, seed=args.seed), args.agent
-    for name, plugin in sorted(registry.agents().items()):
-        shipped = getattr(plugin.loaded, "shipped", None)
-        if shipped is not None and env.spec.id in shipped():
-            return plugin.loaded.policy(env, seed=args.seed), f"{name} (shipped)"
-    raise registry.AgentNotFound(
-        f"no shipped policy for {env.spec.id}; use --policy PATH or --agent NAME"
-    )
+        agent = _agent(args.agent)
+        shipped = getattr(agent, "shipped", None)
+        if shipped is not None and env_id not in shipped():
+            raise _BadInput(
+                f"--agent {args.agent} ships no policy for {env_id}; give one it trained "
+                "with --policy PATH, or use --agent scripted or random"
+            )
+        return agent, args.agent, None
+    found = _shipped_agent(env_id)
+    if found is None:
+        raise _BadInput(
+            f"no shipped policy for {env_id}; use --agent NAME (scripted, random) or --policy PATH"
+        )
+    return found[0], f"{found[1]} (shipped)", None
 
 
 def _positive_int(text: str) -> int:
@@ -131,14 +223,39 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _cmd_evaluate(args: argparse.Namespace) -> int:
-    env = gym.make(args.env_id, **({"backend": args.backend} if args.backend else {}))
+def _nonnegative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
     try:
-        policy, name = _policy_for(args, env)
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return value
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    task_name, fidelity = _env_entry(args.env_id)
+    _check_backend(args.backend, fidelity, registry.task_design(task_name), args.env_id)
+    agent, name, path = _policy_source(args, args.env_id)
+    kwargs: dict[str, Any] = {"backend": args.backend} if args.backend else {}
+    if fidelity == "fem" and getattr(agent, "proxy_layout", False):
+        # A heuristic in the proxy's action layout drives the FEM's actuators through the
+        # task's configuration command (open loop), as the FEM env offers.
+        kwargs["command"] = "configuration"
+        name = f"{name} (configuration command)"
+    env = gym.make(args.env_id, **kwargs)
+    try:
+        policy = agent.policy(env, seed=args.seed, path=path)
         result = evaluation.evaluate(env, policy, args.episodes, args.seed, name=name)
     except evaluation.IncompatiblePolicy as err:
-        print(f"softproxy: error: {err}", file=sys.stderr)
-        return 2
+        transfer_id = _transfer_id(task_name)
+        if fidelity != "fem" or transfer_id is None:
+            raise
+        raise _BadInput(
+            f"{err}; run a proxy policy on the FEM with `softproxy transfer {transfer_id} "
+            f"--policy {path}`"
+        ) from None
     finally:
         env.close()
     print(evaluation.markdown_table([result]))
@@ -166,6 +283,28 @@ def _transfer_logger(recorder):
     return log
 
 
+def _transfer_policy_source(policy: str, proxy_id: str) -> tuple[Any, str, str | None]:
+    """``transfer --policy``: the agent, its name and its policy file (None for shipped
+    or scripted), checked before any env is built."""
+    if policy == "scripted":
+        return _agent("scripted"), "scripted", None
+    if policy == "shipped":
+        found = _shipped_agent(proxy_id)
+        if found is None:
+            raise _BadInput(
+                f"--policy shipped: no shipped policy for {proxy_id}; use --policy scripted "
+                "or a policy file"
+            )
+        return found[0], f"{found[1]} (shipped)", None
+    if not Path(policy).is_file():
+        raise _BadInput(
+            f"--policy {policy}: no such file; use shipped, scripted or a policy file "
+            "(.npz with its .json card)"
+        )
+    card = evaluation.PolicyCard.load(policy)
+    return registry.load_agent(card.agent), f"{card.agent} ({policy})", policy
+
+
 def _cmd_transfer(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -173,17 +312,20 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
 
     task = registry.transfer_ids().get(args.env_id)
     if task is None:
-        raise KeyError(
-            f"unknown transfer ID {args.env_id!r}; known: {sorted(registry.transfer_ids())}"
+        known = sorted(registry.transfer_ids())
+        hint = (
+            f" ({args.env_id} is an environment ID: softproxy evaluate or rollout)"
+            if args.env_id in registry.env_ids()
+            else ""
         )
+        raise _BadInput(f"unknown transfer ID {args.env_id!r}; use one of {known}{hint}")
     proxy_id = registry.env_id(task, "proxy")
+    agent, name, path = _transfer_policy_source(args.policy, proxy_id)
     proxy = gym.make(proxy_id)
-    if args.policy in ("shipped", "scripted"):
-        args.agent, args.policy = ("scripted" if args.policy == "scripted" else None), None
-    else:
-        args.agent = None
-    policy, name = _policy_for(args, proxy)
-    proxy.close()
+    try:
+        policy = agent.policy(proxy, seed=args.seed, path=path)
+    finally:
+        proxy.close()
     task_cls = registry.load_task(task)
     key, length = task_cls.outcome_key, task_cls.characteristic_length
     kp = task_cls.transfer_gain if args.kp is None else args.kp
@@ -245,18 +387,51 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibration_task(robot: str) -> Any:
+    """The task instance of ``calibrate ROBOT`` (a robot or a task name)."""
+    plugins = registry.tasks()
+    by_robot = {plugin.loaded.robot.lower(): name for name, plugin in plugins.items()}
+    name = by_robot.get(robot.lower(), robot.lower())
+    if name not in plugins:
+        robots = sorted(plugin.loaded.robot for plugin in plugins.values())
+        raise _BadInput(
+            f"unknown robot {robot!r}; use one of {robots} (or a task: {sorted(plugins)})"
+        )
+    return registry.load_task(name)()
+
+
+def _record_path(task: Any, backend: str, out: Path | None) -> Path:
+    """Where ``calibration.write`` puts the record: the shipped place or under ``out``."""
+    return task.params_file(backend) if out is None else out / f"{task.robot}-{backend}.json"
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from softproxy_bench import calibration
 
-    tasks = {name: plugin for name, plugin in registry.tasks().items()}
-    by_robot = {plugin.loaded.robot.lower(): name for name, plugin in tasks.items()}
-    name = by_robot.get(args.robot.lower(), args.robot.lower())
-    task = registry.load_task(name)()
+    task = _calibration_task(args.robot)
+    # Checked before the FEM reference, which takes minutes: calibration fits a proxy.
+    what = f"the {task.robot} (calibration fits a proxy to the FEM)"
+    _check_backend(args.backend, "proxy", task.design, what)
+    if not getattr(task, "calibration_groups", None):
+        raise _BadInput(f"the {task.robot} task defines no calibration_groups to fit")
+    out = None if args.ship else Path(args.out or CALIBRATION_OUT)
     if args.revalidate:
-        result = calibration.revalidate(task, args.backend, args.revalidate, args.out, args.dt)
+        shipped = task.params_file(args.backend)
+        if not shipped.is_file():
+            raise _BadInput(
+                f"--revalidate: the {task.robot} ships no {args.backend} record ({shipped}); "
+                "calibrate one first"
+            )
+        result = calibration.revalidate(task, args.backend, args.revalidate, out, args.dt)
         print(result.report())
         print(f"note: {result.note}")
+        print(f"parameters {_record_path(task, args.backend, out)}")
         return 0
+    if args.reference and not Path(args.reference).is_file():
+        raise _BadInput(
+            f"--reference {args.reference}: no such file; give a stored reference (.npz), "
+            f"e.g. {calibration.reference_file(task)}"
+        )
     fem_options = {"resolution": args.fem_resolution} if args.fem_resolution else {}
     begin = time.perf_counter()
     if args.reference:
@@ -277,7 +452,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     result.reference_time = reference_time
-    path = calibration.write(result, task, args.out, reference)
+    path = calibration.write(result, task, out, reference)
     print(result.report())
     print(f"parameters {path}")
     print(f"plot       {path.with_suffix('.png')}")
@@ -298,7 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rollout.add_argument("env_id", help="environment ID, e.g. Trunk-Proxy-v0")
     rollout.add_argument("--backend", default=None, help="backend name (default: the ID's)")
-    rollout.add_argument("--steps", type=int, default=20, help="environment steps (default 20)")
+    rollout.add_argument(
+        "--steps", type=_positive_int, default=20, help="environment steps (default 20)"
+    )
     rollout.add_argument("--seed", type=int, default=0, help="reset and action seed")
     rollout.add_argument("--policy", choices=("random", "zero"), default="random")
     rollout.add_argument("--rrd", default=None, help="write a Rerun recording to this file")
@@ -309,9 +486,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("env_id", help="environment ID, e.g. Trunk-Proxy-v0")
     train.add_argument("--agent", default="sb3-ppo", help="trainable agent (sb3-ppo, rsl-ppo)")
     train.add_argument("--backend", default=None, help="backend name (default: the ID's)")
-    train.add_argument("--timesteps", type=int, default=None, help="env steps (default: per task)")
+    train.add_argument(
+        "--timesteps", type=_positive_int, default=None, help="env steps (default: per task)"
+    )
     train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--n-envs", type=int, default=None, help="parallel envs (subprocesses)")
+    train.add_argument(
+        "--n-envs", type=_positive_int, default=None, help="parallel envs (subprocesses)"
+    )
     train.add_argument("--out", default=None, help="output folder (default runs/ID-AGENT-sSEED)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_cmd_train)
@@ -335,17 +516,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.set_defaults(func=_cmd_evaluate)
     calibrate = commands.add_parser(
-        "calibrate", help="fit a proxy's parameters to the FEM (optuna); write tasks/params/"
+        "calibrate",
+        help="fit a proxy's parameters to the FEM (optuna); write ./calibration/ (or, with "
+        "--ship, the task's shipped record)",
     )
     calibrate.add_argument("robot", help="robot or task name, e.g. Trunk or multigait")
     calibrate.add_argument("--backend", default="mujoco", help="proxy backend (default mujoco)")
-    calibrate.add_argument("--trials", type=int, default=100)
+    calibrate.add_argument("--trials", type=_positive_int, default=100)
     calibrate.add_argument("--seed", type=int, default=0)
     calibrate.add_argument("--dt", type=float, default=0.01, help="time step of both models, s")
     calibrate.add_argument("--sampler", choices=("gp", "tpe"), default="gp")
     calibrate.add_argument("--fem-resolution", type=int, default=None, help="FEM mesh resolution")
-    calibrate.add_argument(
-        "--out", default=None, help="output folder (default: the task's shipped params/)"
+    where = calibrate.add_mutually_exclusive_group()
+    where.add_argument(
+        "--out",
+        default=None,
+        help=f"output folder for the record, its plot and reference (default ./{CALIBRATION_OUT}/)",
+    )
+    where.add_argument(
+        "--ship",
+        action="store_true",
+        help="overwrite the task's shipped record, plot and reference in the installed "
+        "package (tasks/params/), which envs load by default",
     )
     calibrate.add_argument(
         "--reference",
@@ -359,7 +551,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NOTE",
         default=None,
         help="no fit: restate the shipped record's errors on the current proxy, its "
-        "parameters kept, with NOTE saying what changed",
+        "parameters kept, with NOTE saying what changed; written to --out (--ship: over "
+        "the shipped record)",
     )
     calibrate.set_defaults(func=_cmd_calibrate)
 
@@ -370,13 +563,16 @@ def build_parser() -> argparse.ArgumentParser:
     transfer.add_argument(
         "--policy", default="shipped", help="shipped, scripted, or a policy file (.npz + card)"
     )
-    transfer.add_argument("--episodes", type=int, default=10)
+    transfer.add_argument("--episodes", type=_positive_int, default=10)
     transfer.add_argument("--seed", type=int, default=10_000, help="episodes use seed … seed+N-1")
     transfer.add_argument(
-        "--kp", type=float, default=None, help="correction gain Kp (default: the task's)"
+        "--kp",
+        type=_nonnegative_float,
+        default=None,
+        help="correction gain Kp (default: the task's)",
     )
     transfer.add_argument(
-        "--realign-every", type=int, default=None, help="env steps (default: the task's)"
+        "--realign-every", type=_positive_int, default=None, help="env steps (default: the task's)"
     )
     transfer.add_argument("--json", default=None, help="write the episodes' figures here")
     transfer.add_argument("--rrd", default=None, help="Rerun recording of the first episode")
@@ -385,11 +581,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (registry.BackendNotFound, KeyError, gym.error.Error) as err:
-        print(f"softproxy: error: {err}", file=sys.stderr)
+    except (
+        _BadInput,
+        registry.BackendNotFound,
+        KeyError,
+        gym.error.Error,
+        evaluation.IncompatiblePolicy,
+    ) as err:
+        # As parser.error does (its usage line left out); a KeyError's str() is quoted.
+        message = err.args[0] if isinstance(err, KeyError) and err.args else err
+        print(f"{parser.prog} {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

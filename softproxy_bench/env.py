@@ -48,7 +48,9 @@ class SoftRobotEnv(gym.Env):
             entries set over the default set.
         param_noise: a degraded proxy: each parameter × (1 + level·U(−1, 1)), level in
             [0, 1), drawn once from ``noise_seed``. ``info["params"]`` at reset holds the
-            parameters in use.
+            parameters in use, ``info["params_source"]`` where they came from: the
+            record's path, ``"nominal"`` (the design's own) or, for a dict,
+            ``"given over "`` one of those.
         noise_seed: seed of that draw.
         **task_kwargs: passed to the task constructor.
 
@@ -100,8 +102,9 @@ class SoftRobotEnv(gym.Env):
         self.backend_name = registry.DEFAULT_BACKENDS[fidelity] if backend is None else backend
         backend_cls = registry.load_backend(self.backend_name, fidelity)
         self.params: dict[str, float] | None = None
+        self.params_source: str | None = None
         if fidelity == "proxy":
-            self.params = self._proxy_params(params, param_noise, noise_seed)
+            self.params, self.params_source = self._proxy_params(params, param_noise, noise_seed)
             task.design = apply_params(task.design, self.params)
         elif params is not None or param_noise:
             raise ValueError("params and param_noise apply to proxy environments only")
@@ -122,23 +125,29 @@ class SoftRobotEnv(gym.Env):
 
     def _proxy_params(
         self, params: dict[str, float] | str | Path | None, level: float, seed: int | None
-    ) -> dict[str, float]:
-        """The parameter set in use: default, overrides, then the noise draw."""
+    ) -> tuple[dict[str, float], str]:
+        """The parameter set in use (default, overrides, then the noise draw) and where it
+        came from: a record's path, "nominal", or "given over " one of those."""
         chosen = nominal_params(self.task.design)
         shipped = self.task.params_file(self.backend_name)
-        if params is None and shipped.is_file():
-            chosen.update(load_params_file(shipped)["params"])
-        elif isinstance(params, dict):
+        if isinstance(params, (str, Path)) and params != "nominal":
+            chosen.update(load_params_file(params)["params"])
+            source = str(params)
+        elif params is None or isinstance(params, dict):
+            source = "nominal"
             if shipped.is_file():
                 chosen.update(load_params_file(shipped)["params"])
-            chosen.update(params)
-        elif isinstance(params, (str, Path)) and params != "nominal":
-            chosen.update(load_params_file(params)["params"])
-        elif params is not None and params != "nominal":
+                source = str(shipped)
+            if isinstance(params, dict):
+                chosen.update(params)
+                source = f"given over {source}"
+        elif params == "nominal":
+            source = "nominal"
+        else:
             raise TypeError(f"params must be None, 'nominal', a path or a dict, got {params!r}")
         if level:
             chosen = perturb(chosen, level, np.random.default_rng(seed))
-        return chosen
+        return chosen, source
 
     def _validate(self, action: Any) -> np.ndarray:
         action = np.asarray(action, dtype=np.float64)
@@ -191,6 +200,7 @@ class SoftRobotEnv(gym.Env):
         info = self._info()
         if self.params is not None:
             info["params"] = dict(self.params)
+            info["params_source"] = self.params_source
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
