@@ -60,14 +60,17 @@ __all__ = [
     "write",
 ]
 
-# Search range of each group's scale (low, high); log-uniform.
+# Search range of each group's scale (low, high); log-uniform. A ramp time scales up from
+# the design's, the fastest its actuators drive a DoF: the body may lag its actuators, but
+# a proxy faster than them realizes configurations the robot cannot, and flings what it
+# touches.
 SCALE_RANGE: dict[str, tuple[float, float]] = {
     "young": (0.2, 30.0),
     "kappa": (0.05, 2.0),
     "damping": (0.3, 3.0),
     "mass": (0.5, 2.0),
     "friction": (0.5, 1.5),
-    "ramp": (0.2, 2.0),
+    "ramp": (1.0, 4.0),
 }
 DIVERGED_ERROR = 1.0  # m: the error of a trial whose simulation diverged
 

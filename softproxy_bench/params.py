@@ -8,7 +8,8 @@ A parameter set is a flat ``{name: value}`` dict in SI units. Names:
   so a DoF still sweeps its range in the same time);
 - ``{beam}.dof{d}.ramp_time`` (s) per bending DoF: the time its command takes from 0 to
   κ_max at the rate limit, κ_max / curvature_rate (how fast the FEM's actuators realize
-  a configuration is a property of theirs that the proxy has to match);
+  a configuration is a property of theirs that the proxy has to match; a design's own
+  value is the fastest its actuators can, and calibration only lengthens it);
 - ``friction`` (Coulomb coefficient of the robot with the floor and objects).
 
 Every parameter is positive (friction may be 0), so a multiplicative perturbation keeps

@@ -16,8 +16,11 @@ Where this model departs from the authors' scene, and why:
   each, E = 3 MPa on a circular section of the body's radius at the half's midpoint
   (11 mm, 7 mm). Curvature limits are first-order cable estimates, stroke / (mean cable
   radius × length): ≈ 20 1/m for the base half (short + long cables), ≈ 26 1/m for the
-  tip half (long cable). Calibration against the FEM refines all of these. The curvature
-  rate limit is κ_max per 0.3 s, the time a cable needs for its full stroke.
+  tip half (long cable). Calibration against the FEM refines all of these. A DoF's
+  curvature rate limit is what the cables realizing it can drive: commanded alone from 0
+  to κ_max, its slowest cable (stroke rate 0.1 m/s, :func:`_cable_curvature_map`) needs
+  0.156 s on the base half and 0.095 s on the tip half; calibration may slow a DoF (the
+  body lags its cables) but never make it faster than that (``calibration.SCALE_RANGE``).
 - 7 segments per half, not the authors' 15 (31 frames): a 13.9 mm segment's chord
   departs from the arc by ℓ²κ/8 = 0.36 mm at the fitted 15 1/m, against the proxy's 4.9 mm
   calibration error; the shipped parameters (fitted on 8 segments) fit 7 to 4.93 mm
@@ -35,6 +38,7 @@ Where this model departs from the authors' scene, and why:
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -140,13 +144,12 @@ def trunk_design(n_segments: int = 7) -> RobotDesign:
     x = np.linspace(0.0, LENGTH, 2001)
     area = _radius(x) ** 2
     first = np.trapezoid(area[:1001], x[:1001]) / np.trapezoid(area, x)
-    period = 0.3  # s, a full cable stroke at the rate limit
-
     young = 3e6  # Pa, the silicone's modulus
 
     def dofs(kappa_max: float) -> tuple[BendingDoF, ...]:
+        # Unlimited until _limit_by_cables gives each DoF its cables' rate.
         return tuple(
-            BendingDoF(toward=t, curvature_max=kappa_max, curvature_rate=kappa_max / period)
+            BendingDoF(toward=t, curvature_max=kappa_max, curvature_rate=math.inf)
             for t in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
         )
 
@@ -184,7 +187,7 @@ def trunk_design(n_segments: int = 7) -> RobotDesign:
         name="Trunk",
         material=Material(young=3e6, poisson=0.3, density=MASS / _volume()),
         mass=MASS,
-        beams=beams,
+        beams=_limit_by_cables(beams, cables),
         surface=tapered_cylinder_surface(),
         body=TaperedCylinderBody(LENGTH, RADIUS_BASE, RADIUS_TIP),
         cables=cables,
@@ -193,19 +196,19 @@ def trunk_design(n_segments: int = 7) -> RobotDesign:
     )
 
 
-def _cable_curvature_map(design: RobotDesign) -> np.ndarray:
+def _cable_curvature_map(beams: tuple[Beam, ...], cables: tuple[Cable, ...]) -> np.ndarray:
     """(C, D) matrix of ∂stroke/∂κ, m²: cable c's shortening per unit curvature of bending
     DoF d in the constant-curvature model, ∫ (p(x)·t_d) dx over the part of DoF d's beam
     that cable c spans, with p(x) the cable's offset from the axis and t_d the direction
     DoF d bends toward. The beams run along +x from the base (the Trunk's skeleton)."""
-    starts = np.cumsum([0.0] + [beam.length for beam in design.beams])
-    result = np.zeros((len(design.cables), len(design.bending_dofs)))
-    for c, cable in enumerate(design.cables):
+    starts = np.cumsum([0.0] + [beam.length for beam in beams])
+    result = np.zeros((len(cables), sum(len(beam.dofs) for beam in beams)))
+    for c, cable in enumerate(cables):
         path = np.asarray(cable.path)
         x = np.linspace(path[0, 0], path[-1, 0], 2001)
         offset = np.column_stack([np.interp(x, path[:, 0], path[:, k]) for k in (1, 2)])
         d = 0
-        for b, beam in enumerate(design.beams):
+        for b, beam in enumerate(beams):
             inside = (x >= starts[b]) & (x <= starts[b + 1])
             for dof in beam.dofs:
                 toward = np.asarray(dof.toward, dtype=float)[1:]
@@ -213,6 +216,23 @@ def _cable_curvature_map(design: RobotDesign) -> np.ndarray:
                     result[c, d] = np.trapezoid(offset[inside] @ toward, x[inside])
                 d += 1
     return result
+
+
+def _limit_by_cables(beams: tuple[Beam, ...], cables: tuple[Cable, ...]) -> tuple[Beam, ...]:
+    """``beams`` with each bending DoF's curvature rate (1/(m·s)) the fastest its cables
+    drive: commanded alone, DoF d moves cable c by |∂s_c/∂κ_d| per unit curvature at c's
+    stroke rate (m/s), so its configuration is realized no faster than
+    min_c rate_c / |∂s_c/∂κ_d|."""
+    stroke_map = np.abs(_cable_curvature_map(beams, cables))
+    stroke_rate = np.array([cable.rate for cable in cables])
+    with np.errstate(divide="ignore"):
+        rates = iter(np.min(stroke_rate[:, None] / stroke_map, axis=0))
+    return tuple(
+        replace(
+            beam, dofs=tuple(replace(dof, curvature_rate=float(next(rates))) for dof in beam.dofs)
+        )
+        for beam in beams
+    )
 
 
 def _volume() -> float:
@@ -381,7 +401,7 @@ class CubePush(Task):
         self.scene = trunk_scene(floor_friction)
         # The configuration command is fixed by the nominal design: an env's calibrated
         # (or noisy) proxy parameters must not change what the FEM is asked to do.
-        self._stroke_map = _cable_curvature_map(self.design)
+        self._stroke_map = _cable_curvature_map(self.design.beams, self.design.cables)
         self._kappa_nominal = np.array([d.curvature_max for _, d in self.design.bending_dofs])
         self.goal = np.array([np.mean(self.goal_x_range), np.mean(self.goal_z_range)])
         self.initial_distance = 1.0

@@ -20,7 +20,7 @@ WEIGHTLESS = Scene(gravity=(0.0, 0.0, 0.0))
 
 def settle(sim: MujocoProxy, command) -> None:
     sim.actuate(np.asarray(command, dtype=float))
-    sim.step(300)  # 3 s: the 0.3 s ramp plus many damping times (0.05 s)
+    sim.step(300)  # 3 s: the ramps (at most 0.3 s) plus many damping times (0.05 s)
 
 
 def beam_frames(sim: MujocoProxy, b: int) -> np.ndarray:
