@@ -13,15 +13,11 @@ from softproxy_bench import cli, registry
 from softproxy_bench.evaluation import IncompatiblePolicy, evaluate, make_env
 
 ID = "Trunk-Proxy-v0"
-# The learners are tested on the design's own proxy: the shipped calibrated one fits the
-# base half's curvature ramp at 0.06 s (the FEM's cables), fast enough that a few thousand
-# steps of exploration mostly fling the cube, which says nothing about the learner.
-EASY = {"params": "nominal"}
 
 
 @pytest.fixture(scope="module")
 def random_baseline():
-    env = make_env(ID, env_kwargs=EASY)
+    env = make_env(ID)
     result = evaluate(env, registry.load_agent("random").policy(env), 10, seed=100)
     env.close()
     return result
@@ -54,14 +50,13 @@ def test_short_training_beats_random(agent, tmp_path, random_baseline):
         n_envs=2,
         progress=False,
         eval_episodes=2,
-        env_kwargs=EASY,
         **SHORT[agent],
     )
     card = json.loads(path.with_suffix(".json").read_text())
     assert card["agent"] == agent and card["observation_shape"] == [53]
     assert card["action_shape"] == [5] and card["timesteps"] >= 2560
     assert (tmp_path / "curve.csv").read_text().count("\n") > 2
-    env = make_env(ID, env_kwargs=EASY)
+    env = make_env(ID)
     trained = evaluate(env, learner.policy(env, path=path), 10, seed=100)
     env.close()
     assert trained.mean_return >= random_baseline.mean_return
