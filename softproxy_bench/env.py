@@ -10,13 +10,14 @@ import numpy as np
 
 from softproxy_bench import registry
 from softproxy_bench.params import apply_params, load_params_file, nominal_params, perturb
+from softproxy_bench.render import DEFAULT_HEIGHT, DEFAULT_WIDTH, Renderer
 from softproxy_bench.simulation import (
     Fidelity,
     Simulation,
     SimulationDiverged,
     check_time_step,
 )
-from softproxy_bench.task import Task
+from softproxy_bench.task import Task, check_integer
 from softproxy_bench.watchdog import Watchdog
 
 __all__ = ["SoftRobotEnv"]
@@ -52,6 +53,13 @@ class SoftRobotEnv(gym.Env):
             record's path, ``"nominal"`` (the design's own) or, for a dict,
             ``"given over "`` one of those.
         noise_seed: seed of that draw.
+        render_mode: None (no rendering) or ``"rgb_array"``: ``render()`` returns the
+            current state as an (height, width, 3) uint8 image drawn offscreen in numpy
+            (:mod:`~softproxy_bench.render`; no display or GL needed, the same for every
+            backend). Another mode raises ValueError. (``gymnasium.make(ID,
+            render_mode="human")`` wraps the ``"rgb_array"`` env in Gymnasium's
+            HumanRendering, which needs pygame and a display.)
+        width, height: the rendered image's size, px.
         **task_kwargs: passed to the task constructor.
 
     Actions outside [-1, 1] are clipped; a NaN/inf action or one of the wrong shape raises
@@ -65,9 +73,13 @@ class SoftRobotEnv(gym.Env):
     Info keys on every step: ``sim_time`` (s), ``is_success`` (bool), ``diverged`` (bool),
     the task's ``reward_*`` terms (they sum to the reward) and the task's own keys.
     ``env.unwrapped.simulation`` is the running :class:`Simulation`.
+
+    ``metadata["render_fps"]`` is ``1 / task.control_dt``: one frame per env step, so a
+    video plays in simulated time.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    # render_fps is the task's: each instance sets it in its own copy of this dict.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
 
     def __init__(
         self,
@@ -80,8 +92,19 @@ class SoftRobotEnv(gym.Env):
         params: dict[str, float] | str | Path | None = None,
         param_noise: float = 0.0,
         noise_seed: int | None = None,
+        render_mode: str | None = None,
+        width: int = DEFAULT_WIDTH,
+        height: int = DEFAULT_HEIGHT,
         **task_kwargs: Any,
     ) -> None:
+        # Checked first: a wrong mode must fail before a FEM mesh is built.
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self._image_size = (check_integer("width", width, 1), check_integer("height", height, 1))
         if fidelity not in ("proxy", "fem"):
             raise ValueError(f"fidelity must be 'proxy' or 'fem', got {fidelity!r}")
         if isinstance(task, str):
@@ -122,6 +145,10 @@ class SoftRobotEnv(gym.Env):
         self.action_space = task.action_space("proxy" if self._configuration else fidelity)
         self.observation_space = task.observation_space()
         self._last_obs: np.ndarray | None = None
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / task.control_dt}
+        # Built at the first render(): vectorized training makes every worker with
+        # render_mode="rgb_array" (SB3's make_vec_env) and never renders.
+        self._renderer: Renderer | None = None
 
     def _proxy_params(
         self, params: dict[str, float] | str | Path | None, level: float, seed: int | None
@@ -228,6 +255,22 @@ class SoftRobotEnv(gym.Env):
         info.update(terms)
         self._last_obs = obs
         return obs, float(sum(terms.values())), info["is_success"], False, info
+
+    def render(self) -> np.ndarray | None:
+        """The current state as an (height, width, 3) uint8 image in ``"rgb_array"``
+        mode; without a render mode, None (with Gymnasium's warning). Reads the
+        simulation, never changes it."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() was called on an env made with render_mode=None; make it with "
+                "render_mode='rgb_array' for frames"
+            )
+            return None
+        if self._renderer is None:
+            width, height = self._image_size
+            sim = self.simulation
+            self._renderer = Renderer(sim.design, sim.scene, width, height)
+        return self._renderer.render(self.simulation, self.task.goal_position())
 
     def close(self) -> None:
         self.simulation.close()
