@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +24,9 @@ __all__ = ["main"]
 #: Where ``calibrate`` writes unless told (relative to the working directory): a fit must
 #: not replace the installed package's record unless asked to (``--ship``).
 CALIBRATION_OUT = Path("calibration")
+
+#: The distribution whose version ``--version`` prints (pyproject.toml's project name).
+DISTRIBUTION = "softproxy-bench"
 
 
 class _BadInput(Exception):
@@ -80,6 +85,35 @@ def _shipped_agent(env_id: str) -> tuple[Any, str] | None:
     return None
 
 
+def _version() -> str:
+    """The installed distribution's version (a source tree run without installing has none)."""
+    try:
+        return version(DISTRIBUTION)
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _agent_kind(agent: Any) -> str:
+    """``learner`` for an agent that trains, ``baseline`` for one that does not."""
+    return "learner" if getattr(agent, "trainable", False) else "baseline"
+
+
+def _shipped_rows() -> list[tuple[str, str, str]]:
+    """(env ID, agent, rest of the line) for every policy an installed agent ships, sorted
+    by ID then agent; the rest is read from the policy's card."""
+    rows = []
+    for name, plugin in registry.agents().items():
+        shipped = getattr(plugin.loaded, "shipped", None)
+        for env_id, path in (shipped() if shipped is not None else {}).items():
+            try:
+                card = evaluation.PolicyCard.load(path)
+                about = f"backend={card.backend:8s} timesteps={card.timesteps:<7d} seed={card.seed}"
+            except evaluation.IncompatiblePolicy:  # a third party's file without its card
+                about = "(no card)"
+            rows.append((env_id, name, f"{about}  {path}"))
+    return sorted(rows)
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     print("Environments:")
     for id_, (task_name, fidelity) in registry.env_ids().items():
@@ -93,7 +127,26 @@ def _cmd_list(args: argparse.Namespace) -> int:
     print("Tasks:")
     for name, plugin in sorted(registry.tasks().items()):
         print(f"  {name:10s} {plugin.value}  [{plugin.distribution}]")
+    print("Agents:")
+    for name, plugin in sorted(registry.agents().items()):
+        kind = _agent_kind(plugin.loaded)
+        print(f"  {name:10s} {kind:8s} {plugin.value}  [{plugin.distribution}]")
+    print("Shipped policies (used by evaluate and transfer when no --policy is given):")
+    rows = _shipped_rows()
+    for env_id, agent, about in rows:
+        print(f"  {env_id:24s} agent={agent:10s} {about}")
+    if not rows:
+        print("  (none)")
     return 0
+
+
+def _significant(value: float, digits: int = 3) -> str:
+    """``value`` to ``digits`` significant digits in fixed point: a FEM's real-time factor
+    (~0.01) must not print as 0.0, nor a fast proxy's (~1000) as 1e+03."""
+    if not (math.isfinite(value) and value > 0):
+        return f"{value:.{digits}g}"
+    decimals = max(0, digits - 1 - math.floor(math.log10(value)))
+    return f"{value:.{decimals}f}"
 
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
@@ -139,7 +192,7 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     print(f"success    {bool(info.get('is_success', False))}")
     if info.get("diverged"):
         print(f"diverged   {info.get('diverged_reason')}")
-    print(f"RTF        {sim_time / wall:.1f}  (simulated / wall time, env.step only)")
+    print(f"RTF        {_significant(sim_time / wall)}  (simulated / wall time, env.step only)")
     if args.rrd:
         print(f"recording  {args.rrd}")
     env.close()
@@ -465,8 +518,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="softproxy",
         description="Soft-robot proxies and FEM models as Gymnasium environments.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     commands = parser.add_subparsers(dest="command", required=True)
-    listing = commands.add_parser("list", help="list environment IDs, backends and tasks")
+    listing = commands.add_parser(
+        "list", help="list environment IDs, backends, tasks, agents and shipped policies"
+    )
     listing.set_defaults(func=_cmd_list)
     rollout = commands.add_parser(
         "rollout", help="run a random or zero policy; print return, success and RTF"

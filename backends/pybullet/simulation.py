@@ -117,32 +117,51 @@ from softproxy_bench.skeleton import Skeleton, SkinnedProxy, orthonormal_frame
 
 
 @contextlib.contextmanager
-def _quiet_stdout():
-    """Keep C-level output off stdout: pybullet prints its build-date banner on import and
-    again on every ``connect`` (into C's buffer, which pipes flush at exit: three lines at
-    the end of each command that made an env)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
+def _silenced(fd: int):
+    """Point the C-level file descriptor ``fd`` at /dev/null, and back afterwards (also when
+    the body raises); a descriptor that is not open is left alone."""
+    try:
+        saved = os.dup(fd)
+    except OSError:  # nothing to silence (a daemon with fd 2 closed)
+        yield
+        return
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
+            os.dup2(devnull.fileno(), fd)
             try:
                 yield
             finally:
-                _libc.fflush(None)  # the banner sits in C's stdout buffer
+                _libc.fflush(None)  # what C buffered goes to /dev/null, not to the restored fd
     finally:
-        os.dup2(saved, 1)
+        os.dup2(saved, fd)
         os.close(saved)
 
 
+@contextlib.contextmanager
+def _quiet(*fds: int):
+    """Keep C-level output off the descriptors ``fds`` (1: stdout, 2: stderr), flushing
+    Python's own buffers first so that nothing written before is lost."""
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            stream.flush()
+    with contextlib.ExitStack() as stack:
+        for fd in fds:
+            stack.enter_context(_silenced(fd))
+        yield
+
+
 _libc = ctypes.CDLL(None)
-with _quiet_stdout():
+# The build-date banner, printed by the C extension on import: to stderr (pybullet 3.2.7)
+# or stdout (older builds, where it sat in C's buffer until exit); on every command that
+# lists or makes an env. An import error still raises, after both are restored.
+with _quiet(1, 2):
     import pybullet
 
 
 def _connect() -> int:
-    """A new DIRECT physics client, quietly."""
-    with _quiet_stdout():
+    """A new DIRECT physics client, quietly (older builds print the banner again on
+    stdout; stderr is kept, for pybullet's own error messages)."""
+    with _quiet(1):
         return pybullet.connect(pybullet.DIRECT)
 
 
@@ -174,6 +193,7 @@ MAX_POSITION = 10.0  # m: a state point farther than this from the origin has di
 # body is statically indeterminate and the contact problem otherwise singular.
 MIN_SOFTNESS = 1e-6
 MAX_JOINT_VELOCITY = 1e3  # rad/s, m/s: faster is divergence (pybullet would clamp at 100)
+CLOSED = "this pybullet simulation was closed: make a new env"
 
 
 @dataclass(frozen=True)
@@ -884,7 +904,14 @@ class PybulletProxy(SkinnedProxy):
     def time(self) -> float:
         return self._time
 
+    def _require_open(self) -> None:
+        """Refuse a call after :meth:`close` with one clear error (pybullet's own, "Not
+        connected to physics server", names no cause; the other backends keep working)."""
+        if self._client < 0:
+            raise RuntimeError(CLOSED)
+
     def reset(self) -> None:
+        self._require_open()
         # A rebuild, not a state reset: pybullet's contact caches (points, warm-start
         # impulses) would otherwise carry the last episode into the next.
         self._build()
@@ -892,7 +919,13 @@ class PybulletProxy(SkinnedProxy):
         self._frames_changed()
         self._reset_command()
 
+    def actuate(self, command: np.ndarray) -> None:
+        """Set the target configuration (clipped to the design's limits); refused once closed."""
+        self._require_open()
+        super().actuate(command)
+
     def step(self, n: int = 1) -> None:
+        self._require_open()
         dt = self._dt
         commanded = self._ramp(n, dt)
         # Per step: the pre-curvature torques, and the base reference position and velocity.
@@ -1082,6 +1115,7 @@ class PybulletProxy(SkinnedProxy):
             )
 
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        self._require_open()
         kw = self._kw
         poses = np.empty((len(self._frame_offset), 7))
         if self._links:
@@ -1099,6 +1133,7 @@ class PybulletProxy(SkinnedProxy):
         return positions, rotations
 
     def mass_centre(self) -> np.ndarray:
+        self._require_open()
         kw, body = self._kw, self._model.body
         # pybullet's base and link world positions are their centres of mass.
         centres = [pybullet.getBasePositionAndOrientation(body, **kw)[0]]
@@ -1121,12 +1156,15 @@ class PybulletProxy(SkinnedProxy):
         pybullet.resetBaseVelocity(uid, [0.0] * 3, [0.0] * 3, **self._kw)
 
     def _object(self, name: str) -> int:
+        self._require_open()  # object_pose and set_object_pose come through here
         if name not in self._model.objects:
             raise KeyError(f"no object {name!r}; objects: {sorted(self._model.objects)}")
         return self._model.objects[name]
 
     def close(self) -> None:
-        """Disconnect the physics client (idempotent)."""
+        """Disconnect the physics clients (idempotent); every later call that needs them
+        raises RuntimeError, cached state readings included."""
+        self._frames_changed()
         for name in ("_client", "_shadow"):
             client = getattr(self, name, -1)
             setattr(self, name, -1)
@@ -1142,6 +1180,7 @@ class PybulletProxy(SkinnedProxy):
     # Pickling: rebuild the world from the design, then restore pybullet's full state
     # (positions, velocities and contact caches) from a .bullet snapshot.
     def __getstate__(self) -> dict:
+        self._require_open()
         fd, path = tempfile.mkstemp(suffix=".bullet")
         os.close(fd)
         try:
