@@ -149,53 +149,141 @@ def _significant(value: float, digits: int = 3) -> str:
     return f"{value:.{decimals}f}"
 
 
-def _cmd_rollout(args: argparse.Namespace) -> int:
-    task_name, fidelity = _env_entry(args.env_id)
-    _check_backend(args.backend, fidelity, registry.task_design(task_name), args.env_id)
-    env = gym.make(args.env_id, **({"backend": args.backend} if args.backend else {}))
-    sim = env.unwrapped.simulation
-    recorder = None
-    if args.rrd:
-        from softproxy_bench.viz import Recorder
+class _ZeroPolicy:
+    """``rollout --policy zero``: zero actions (the rest configuration's command)."""
 
-        recorder = Recorder(args.rrd)
-    env.reset(seed=args.seed)
-    env.action_space.seed(args.seed)
-    prefix = env.unwrapped.fidelity
-    if recorder:
-        recorder.log(sim, prefix, env.unwrapped.task.goal_position())
-    total, steps, wall = 0.0, 0, 0.0
-    for _ in range(args.steps):
-        action = (
-            np.zeros(env.action_space.shape, np.float32)
-            if args.policy == "zero"
-            else env.action_space.sample()
+    name = "zero"
+
+    def __init__(self, action_space: gym.spaces.Box) -> None:
+        self.action = np.zeros(action_space.shape, dtype=np.float32)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.action.copy()
+
+
+def _rollout_source(args: argparse.Namespace) -> tuple[Any, str, str | None]:
+    """``rollout``'s policy: --policy zero (no agent: None), --policy random or no choice
+    (the random agent), else --policy FILE or --agent NAME resolved as ``evaluate`` does."""
+    if args.policy == "zero":
+        return None, "zero", None
+    if args.policy == "random" or (args.policy is None and args.agent is None):
+        return _agent("random"), "random", None
+    return _policy_source(args, args.env_id)
+
+
+def _env_kwargs(
+    backend: str | None, fidelity: Fidelity, agent: Any, name: str
+) -> tuple[dict[str, Any], str]:
+    """``gym.make`` keywords for the agent's env, and its name for the output."""
+    kwargs: dict[str, Any] = {"backend": backend} if backend else {}
+    if fidelity == "fem" and getattr(agent, "proxy_layout", False):
+        # A heuristic in the proxy's action layout drives the FEM's actuators through the
+        # task's configuration command (open loop), as the FEM env offers.
+        kwargs["command"] = "configuration"
+        name = f"{name} (configuration command)"
+    return kwargs, name
+
+
+def _fem_twin_id(task_name: str, fidelity: Fidelity, env_id: str) -> str:
+    """``rollout --with-fem``: the FEM ID that replays a proxy ID's actions."""
+    if fidelity != "proxy":
+        raise _BadInput(
+            f"--with-fem replays a proxy ID's actions on its FEM, and {env_id} is a FEM ID: "
+            f"give {registry.env_id(task_name, 'proxy')}"
         )
+    fem_id = registry.env_id(task_name, "fem")
+    if fem_id not in registry.env_ids():
+        raise _BadInput(f"--with-fem: the {task_name} task has no FEM ID (softproxy list)")
+    return fem_id
+
+
+def _recording(recorder: Any, path: str, rate: float | None, dt: float) -> str:
+    """The ``recording`` line: the file, its frames per prefix and their rate."""
+    from softproxy_bench.viz import frame_interval
+
+    hz = 1.0 / (frame_interval(dt, rate) * dt)
+    frames = ", ".join(f"{n} frames of {prefix}/" for prefix, n in recorder.frames.items())
+    return f"{path} ({frames} at {_significant(hz)} Hz of sim_time)"
+
+
+def _play(
+    env: gym.Env, fem: gym.Env | None, policy: Any, args: argparse.Namespace
+) -> tuple[int, float, dict, float, float, dict]:
+    """One episode of at most ``args.steps`` env steps from ``args.seed``, the FEM (if
+    any) fed the same actions: steps, return, last info, wall time of ``env.step`` (s),
+    the FEM's return and last info."""
+    obs, _ = env.reset(seed=args.seed)
+    if hasattr(policy, "reset"):
+        policy.reset(args.seed)
+    if fem:
+        fem.reset(seed=args.seed)
+    total, steps, wall, info = 0.0, 0, 0.0, {}
+    fem_total, fem_info, fem_done = 0.0, {}, False
+    for _ in range(args.steps):
+        action = policy(obs)
         start = time.perf_counter()
-        _, reward, terminated, truncated, info = env.step(action)
+        obs, reward, terminated, truncated, info = env.step(action)
         wall += time.perf_counter() - start
         total += reward
         steps += 1
-        if recorder:
-            terms = {k: v for k, v in info.items() if k.startswith("reward_")}
-            recorder.log(
-                sim, prefix, env.unwrapped.task.goal_position(), {**terms, "reward": reward}
-            )
+        if fem and not fem_done:
+            _, fem_reward, fem_end, fem_cut, fem_info = fem.step(action)
+            fem_total += fem_reward
+            fem_done = fem_end or fem_cut
         if terminated or truncated:
             break
-    if recorder:
-        recorder.close()
+    return steps, total, info, wall, fem_total, fem_info
+
+
+def _cmd_rollout(args: argparse.Namespace) -> int:
+    task_name, fidelity = _env_entry(args.env_id)
+    _check_backend(args.backend, fidelity, registry.task_design(task_name), args.env_id)
+    fem_id = _fem_twin_id(task_name, fidelity, args.env_id) if args.with_fem else None
+    agent, name, path = _rollout_source(args)
+    kwargs, name = _env_kwargs(args.backend, fidelity, agent, name)
+    env = gym.make(args.env_id, **kwargs)
+    if agent is None:
+        policy = _ZeroPolicy(env.action_space)
+    else:
+        policy = agent.policy(env, seed=args.seed, path=path)
+    # The FEM replays the proxy's actions open loop, through its configuration command.
+    fem = gym.make(fem_id, command="configuration") if fem_id else None
+    recorder = None
+    if args.rrd:
+        from softproxy_bench.viz import RecordEpisode, Recorder
+
+        recorder = Recorder(args.rrd)
+        env = RecordEpisode(env, recorder, rate=args.rrd_rate)
+        fem = RecordEpisode(fem, recorder, "fem", args.rrd_rate) if fem else None
+    try:
+        steps, total, info, wall, fem_total, fem_info = _play(env, fem, policy, args)
+    finally:
+        env.close()
+        if fem:
+            fem.close()
+        if recorder:
+            recorder.close()
     sim_time = steps * env.unwrapped.task.control_dt
     print(f"env        {args.env_id} (backend {env.unwrapped.backend_name})")
-    print(f"policy     {args.policy}, seed {args.seed}, {steps} steps, {sim_time:.2f} s simulated")
+    print(f"policy     {name}, seed {args.seed}, {steps} steps, {sim_time:.2f} s simulated")
     print(f"return     {total:.4f}")
     print(f"success    {bool(info.get('is_success', False))}")
     if info.get("diverged"):
         print(f"diverged   {info.get('diverged_reason')}")
-    print(f"RTF        {_significant(sim_time / wall)}  (simulated / wall time, env.step only)")
-    if args.rrd:
-        print(f"recording  {args.rrd}")
-    env.close()
+    # The taps log inside env.step: a recorded rollout's RTF counts the recording.
+    timed = "env.step with its recording" if recorder else "env.step only"
+    print(f"RTF        {_significant(sim_time / wall)}  (simulated / wall time, {timed})")
+    if fem:
+        fem_success = bool(fem_info.get("is_success", False))
+        print(
+            f"FEM        {fem_id}, the same actions open loop: return {fem_total:.4f}, "
+            f"success {fem_success}"
+        )
+        if fem_info.get("diverged"):
+            print(f"diverged   {fem_info.get('diverged_reason')} (FEM)")
+    if recorder:
+        dt = env.unwrapped.simulation.dt
+        print(f"recording  {_recording(recorder, args.rrd, args.rrd_rate, dt)}")
     return 0
 
 
@@ -287,19 +375,31 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     task_name, fidelity = _env_entry(args.env_id)
     _check_backend(args.backend, fidelity, registry.task_design(task_name), args.env_id)
     agent, name, path = _policy_source(args, args.env_id)
-    kwargs: dict[str, Any] = {"backend": args.backend} if args.backend else {}
-    if fidelity == "fem" and getattr(agent, "proxy_layout", False):
-        # A heuristic in the proxy's action layout drives the FEM's actuators through the
-        # task's configuration command (open loop), as the FEM env offers.
-        kwargs["command"] = "configuration"
-        name = f"{name} (configuration command)"
+    kwargs, name = _env_kwargs(args.backend, fidelity, agent, name)
     env = gym.make(args.env_id, **kwargs)
+    recorder = None
     try:
         policy = agent.policy(env, seed=args.seed, path=path)
+        if args.rrd:  # after the policy's checks: a refused policy leaves no empty file
+            from softproxy_bench.viz import RecordEpisode, Recorder
+
+            recorder = Recorder(args.rrd)
+            env = RecordEpisode(env, recorder, rate=args.rrd_rate)
         result = evaluation.evaluate(env, policy, args.episodes, args.seed, name=name)
     except evaluation.IncompatiblePolicy as err:
         transfer_id = _transfer_id(task_name)
@@ -311,7 +411,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         ) from None
     finally:
         env.close()
+        if recorder:
+            recorder.close()
     print(evaluation.markdown_table([result]))
+    if recorder:
+        dt = env.unwrapped.simulation.dt
+        line = _recording(recorder, args.rrd, args.rrd_rate, dt)
+        print(f"recording  {line} (the first episode, seed {args.seed})")
     return 0
 
 
@@ -513,6 +619,18 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _recording_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--rrd FILE`` and ``--rrd-rate HZ`` of rollout and evaluate."""
+    parser.add_argument("--rrd", default=None, metavar="FILE", help=what)
+    parser.add_argument(
+        "--rrd-rate",
+        type=_positive_float,
+        default=None,
+        metavar="HZ",
+        help="frames per second of sim time (default: every physics step, 1/dt = 100 Hz)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softproxy",
@@ -525,16 +643,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     listing.set_defaults(func=_cmd_list)
     rollout = commands.add_parser(
-        "rollout", help="run a random or zero policy; print return, success and RTF"
+        "rollout",
+        help="run one episode of a policy (random by default); print return, success and "
+        "RTF; optionally record it (--rrd)",
     )
     rollout.add_argument("env_id", help="environment ID, e.g. Trunk-Proxy-v0")
     rollout.add_argument("--backend", default=None, help="backend name (default: the ID's)")
     rollout.add_argument(
-        "--steps", type=_positive_int, default=20, help="environment steps (default 20)"
+        "--steps", type=_positive_int, default=20, help="at most this many env steps (default 20)"
     )
-    rollout.add_argument("--seed", type=int, default=0, help="reset and action seed")
-    rollout.add_argument("--policy", choices=("random", "zero"), default="random")
-    rollout.add_argument("--rrd", default=None, help="write a Rerun recording to this file")
+    rollout.add_argument("--seed", type=int, default=0, help="reset and policy seed")
+    who = rollout.add_mutually_exclusive_group()
+    who.add_argument(
+        "--policy",
+        default=None,
+        help="a policy file (.npz with its .json card), or zero or random (the default)",
+    )
+    who.add_argument(
+        "--agent", default=None, help="agent: scripted, random, or a learner's shipped policy"
+    )
+    rollout.add_argument(
+        "--with-fem",
+        action="store_true",
+        help="also play the same actions on the task's FEM ID, open loop (command="
+        "configuration; about 1 s per Trunk env step), recorded under fem/",
+    )
+    _recording_arguments(rollout, "write a Rerun recording of the episode to this file")
     rollout.set_defaults(func=_cmd_rollout)
     train = commands.add_parser(
         "train", help="train an agent (progress bar, TensorBoard logs, policy file + card)"
@@ -570,6 +704,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=10_000,
         help="episodes use seed … seed+N-1 (default 10000, the leaderboards' held-out seeds)",
     )
+    _recording_arguments(evaluate, "write a Rerun recording of the first episode to this file")
     evaluate.set_defaults(func=_cmd_evaluate)
     calibrate = commands.add_parser(
         "calibrate",

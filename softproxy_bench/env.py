@@ -52,7 +52,7 @@ class SoftRobotEnv(gym.Env):
             parameters in use, ``info["params_source"]`` where they came from: the
             record's path, ``"nominal"`` (the design's own) or, for a dict,
             ``"given over "`` one of those.
-        noise_seed: seed of that draw.
+        noise_seed: seed of that draw (an int), required when ``param_noise`` > 0.
         render_mode: None (no rendering) or ``"rgb_array"``: ``render()`` returns the
             current state as an (height, width, 3) uint8 image drawn offscreen in numpy
             (:mod:`~softproxy_bench.render`; no display or GL needed, the same for every
@@ -173,6 +173,13 @@ class SoftRobotEnv(gym.Env):
         else:
             raise TypeError(f"params must be None, 'nominal', a path or a dict, got {params!r}")
         if level:
+            # The draw is made once, here, not at reset: unseeded, two envs reset with the
+            # same seed would differ, against Gymnasium's reproducibility contract.
+            if seed is None:
+                raise ValueError(
+                    f"param_noise={level} needs a noise_seed (an int): the parameters are "
+                    "drawn once when the env is made, which reset(seed=...) does not reseed"
+                )
             chosen = perturb(chosen, level, np.random.default_rng(seed))
         return chosen, source
 
