@@ -337,7 +337,9 @@ class CubePush(Task):
     - v0: initial release. (Before the success bonus, the reward was the dense
       ``0.7 (d₀ − d)/d₀ + 0.3 c`` per step: positive on every step, so terminating on
       success lost the agent its future reward and PPO learned to leave the cube alone.
-      Until 2026-12-15 the proxy had 8 segments per half; ``n_segments=8`` restores them.)
+      Until 2026-12-15 the proxy had 8 segments per half; ``n_segments=8`` restores them.
+      Until 2026-12-17 the design's curvature ramps were 0.3 s on both halves, and the
+      shipped MuJoCo parameters ramped the base half in 0.06 s.)
     """
 
     robot: ClassVar[str] = "Trunk"
