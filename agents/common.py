@@ -9,7 +9,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from tqdm.auto import tqdm
 
 from softproxy_bench.evaluation import (
     PolicyCard,
@@ -26,6 +28,7 @@ __all__ = [
     "VALIDATION_SEED",
     "Curve",
     "Demonstrations",
+    "StepCounter",
     "Validator",
     "demonstrations",
     "finish",
@@ -68,13 +71,15 @@ def demonstrations(
     gamma: float,
     noise: float = 0.0,
     student: Any = None,
+    progress: bool = False,
+    desc: str = "teacher episodes",
 ) -> Demonstrations:
     """Roll out the robot's scripted heuristic (:data:`~.scripted.SCRIPTED`) for behaviour
     cloning; the labels are always the teacher's actions. Every other episode executes them
     plus Gaussian noise of std ``noise`` (DART: the states cover the teacher's recoveries);
     with a ``student`` policy, the student's actions are executed instead (DAgger: the
     states are the student's own). Seeds ``seed + i``; keep them away from
-    :data:`EVAL_SEED`."""
+    :data:`EVAL_SEED`. ``progress`` shows a bar over the episodes."""
     from softproxy_bench.agents.scripted import SCRIPTED
 
     env = make_env(env_id, backend, env_kwargs)
@@ -82,7 +87,7 @@ def demonstrations(
     rng = np.random.default_rng(seed)
     all_obs, all_actions, all_returns, successes = [], [], [], []
     try:
-        for i in range(episodes):
+        for i in tqdm(range(episodes), desc=desc, disable=not progress, leave=False):
             obs, _ = env.reset(seed=seed + i)
             teacher.reset(seed + i)
             sigma = noise if i % 2 else 0.0
@@ -117,23 +122,52 @@ def demonstrations(
     )
 
 
+class StepCounter(gym.Wrapper):
+    """Counts the env steps taken (``steps``), so that a budget can be checked; ticks
+    ``bar`` once per finished episode when one is set."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.steps = 0
+        self.bar: Any = None
+
+    def step(self, action: Any) -> Any:
+        result = super().step(action)
+        self.steps += 1
+        if self.bar is not None and (result[2] or result[3]):
+            self.bar.update(1)
+        return result
+
+
 class Validator:
     """Keeps the best policy seen during training by its score on ``episodes`` validation
     goals (seeds :data:`VALIDATION_SEED` …): success rate, then mean final distance. The
-    held-out goals (:data:`EVAL_SEED`) stay unseen until the final evaluation."""
+    held-out goals (:data:`EVAL_SEED`) stay unseen until the final evaluation. ``steps``
+    counts the env steps spent validating; ``progress`` shows a bar per validation."""
 
     def __init__(
-        self, env_id: str, backend: str | None, env_kwargs: dict[str, Any] | None, episodes: int
+        self,
+        env_id: str,
+        backend: str | None,
+        env_kwargs: dict[str, Any] | None,
+        episodes: int,
+        progress: bool = False,
     ) -> None:
-        self.env = make_env(env_id, backend, env_kwargs)
+        self.env = StepCounter(make_env(env_id, backend, env_kwargs))
         self.episodes = episodes
+        self.progress = progress
         self.best: Any = None
         self.best_score = (-np.inf, -np.inf)
         self.best_timesteps = -1
         self.history: list[tuple[int, float, float]] = []
 
     def __call__(self, policy: Any, timesteps: int) -> tuple[float, float]:
-        result = evaluate(self.env, policy, self.episodes, VALIDATION_SEED)
+        with tqdm(
+            total=self.episodes, desc="validation", disable=not self.progress, leave=False
+        ) as bar:
+            self.env.bar = bar
+            result = evaluate(self.env, policy, self.episodes, VALIDATION_SEED)
+            self.env.bar = None
         score = (result.success_rate, -result.mean_final_distance)
         self.history.append((int(timesteps), *score))
         if score > self.best_score:
@@ -145,6 +179,10 @@ class Validator:
             flush=True,
         )
         return score
+
+    @property
+    def steps(self) -> int:
+        return self.env.steps
 
     def close(self) -> None:
         self.env.close()

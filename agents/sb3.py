@@ -34,7 +34,7 @@ from softproxy_bench.agents.mlp import MLPPolicy, ShippedPolicies, save_policy
 
 from softproxy_bench.evaluation import make_env
 
-__all__ = ["SB3PPO", "export_policy"]
+__all__ = ["SB3PPO", "budget_plan", "export_policy"]
 
 NAME = "sb3-ppo"
 
@@ -65,11 +65,13 @@ def warm_start(
     epochs: int,
     seed: int = 0,
     set_statistics: bool = True,
+    progress: bool = False,
 ) -> dict[str, float]:
     """Behaviour cloning before PPO: the policy mean regressed on the teacher's actions and
     the value on the discounted returns (MSE, Adam), and with ``set_statistics`` the
     observation statistics taken from the demonstrations. Returns the final losses."""
     import torch
+    from tqdm.auto import tqdm
 
     rms = vec_normalize.obs_rms
     if set_statistics:
@@ -85,7 +87,7 @@ def warm_start(
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
     generator = torch.Generator().manual_seed(seed)
     mse = torch.nn.functional.mse_loss
-    for _ in range(epochs):
+    for _ in tqdm(range(epochs), desc="behaviour cloning", disable=not progress, leave=False):
         for idx in torch.randperm(len(obs), generator=generator).split(256):
             mean = policy.action_net(policy.mlp_extractor.forward_actor(obs[idx]))
             value = policy.value_net(policy.mlp_extractor.forward_critic(obs[idx]))
@@ -106,13 +108,14 @@ def _warm_start_rounds(
     env_kwargs: dict[str, Any] | None,
     seed: int,
     validator: Validator | None = None,
-) -> int:
+    progress: bool = False,
+) -> dict[str, int]:
     """Behaviour cloning of the scripted heuristic, then ``bc_dagger_rounds`` DAgger rounds
     (the student drives, the teacher labels, the data is aggregated). With a validator, the
-    round that validates best is restored. Returns the env steps spent."""
+    round that validates best is restored. Returns the env steps spent, teacher and DAgger."""
     import copy
 
-    steps, data, best = 0, [], None
+    steps, data, best = {"teacher": 0, "dagger": 0}, [], None
     for round_ in range(1 + hp["bc_dagger_rounds"]):
         student = export_policy(model, venv) if round_ else None
         demos = demonstrations(
@@ -124,15 +127,19 @@ def _warm_start_rounds(
             gamma=hp["gamma"],
             noise=hp["bc_noise"],
             student=student,
+            progress=progress,
+            desc=f"DAgger round {round_}" if round_ else "teacher episodes",
         )
-        steps += demos.steps
+        steps["dagger" if round_ else "teacher"] += demos.steps
         data.append(demos)
         merged = Demonstrations(
             *(np.concatenate([getattr(d, k) for d in data]) for k in ("obs", "actions", "returns")),
             demos.success_rate,
             sum(d.steps for d in data),
         )
-        losses = warm_start(model, venv, merged, hp["bc_epochs"], seed, set_statistics=not round_)
+        losses = warm_start(
+            model, venv, merged, hp["bc_epochs"], seed, set_statistics=not round_, progress=progress
+        )
         who = "student" if round_ else "teacher"
         print(
             f"warm start round {round_}: {demos.steps} steps, {who} "
@@ -146,6 +153,45 @@ def _warm_start_rounds(
     if best is not None:
         model.policy.load_state_dict(best)
     return steps
+
+
+def budget_plan(
+    hp: dict[str, Any], budget: int, episode_steps: int, keep: frozenset[str] = frozenset()
+) -> dict[str, Any]:
+    """``hp`` with the warm start, validation and PPO sized so that all their env steps fit
+    in ``budget`` (at most ``episode_steps`` per episode).
+
+    The warm start and validation episodes shrink in proportion to ``budget`` over the
+    recipe's PPO ``timesteps`` (never grow), except those named in ``keep`` (given
+    explicitly); PPO gets the rest in whole rollouts, less the validations it triggers
+    (every ``val_every`` steps, and one at the end). Early terminations leave some unspent.
+    """
+    hp = dict(hp)
+    scale = min(1.0, budget / hp["timesteps"])
+    rounds = 1 + hp["bc_dagger_rounds"]
+
+    for key in {"bc_episodes", "val_episodes"} - keep:
+        hp[key] = max(1, int(hp[key] * scale)) if hp[key] else 0
+    validation = hp["val_episodes"] * episode_steps  # one validation's steps
+    # Validations during the warm start: one per round (or one before PPO without it).
+    warm = rounds * hp["bc_episodes"] * episode_steps + validation * (
+        rounds if hp["bc_episodes"] else 1
+    )
+    while hp["bc_episodes"] and warm + validation > budget:  # tiny budgets: less cloning
+        hp["bc_episodes"] -= 1
+        warm -= rounds * episode_steps
+    rollout = hp["n_steps"] * hp["n_envs"]
+    ppo = (budget - warm - validation) // rollout * rollout
+    while ppo > 0 and warm + ppo + validation * (ppo // hp["val_every"] + 1) > budget:
+        ppo -= rollout
+    hp["timesteps"] = max(ppo, 0)
+    return hp
+
+
+def _report(steps: dict[str, int]) -> None:
+    """Print the env steps spent per phase (the held-out evaluation comes after)."""
+    parts = ", ".join(f"{phase} {n}" for phase, n in steps.items())
+    print(f"env steps  {parts}; total {sum(steps.values())}", flush=True)
 
 
 def _callback(
@@ -207,6 +253,9 @@ class SB3PPO(ShippedPolicies):
         """Train PPO on ``env_id``; return the exported policy file (``out/policy.npz``).
 
         ``overrides`` replace entries of :data:`~softproxy_bench.agents.hyperparams.HYPERPARAMS`.
+        A ``timesteps`` budget bounds every env step of training, the warm start's teacher
+        and DAgger episodes and the validations included (see :func:`budget_plan`); without
+        one the recipe runs as shipped. The held-out evaluation is not counted.
         """
         import torch
         import torch.nn as nn
@@ -218,8 +267,12 @@ class SB3PPO(ShippedPolicies):
         out.mkdir(parents=True, exist_ok=True)
         probe = make_env(env_id, backend, env_kwargs)
         robot = probe.unwrapped.task.robot
+        episode_steps = probe.spec.max_episode_steps
         probe.close()
-        hp = hyperparams.defaults(NAME, robot, timesteps=timesteps, n_envs=n_envs, **overrides)
+        hp = hyperparams.defaults(NAME, robot, n_envs=n_envs, **overrides)
+        if timesteps is not None:
+            hp = budget_plan(hp, timesteps, episode_steps, frozenset(overrides))
+            hp["budget"] = timesteps
         start = time.perf_counter()  # wall time includes the warm start
         torch.set_num_threads(1)  # the env workers need the cores more than the small MLP
         factory = functools.partial(make_env, env_id, backend, env_kwargs)
@@ -258,11 +311,11 @@ class SB3PPO(ShippedPolicies):
         )
         validator = None
         if hp["val_episodes"]:
-            validator = Validator(env_id, backend, env_kwargs, hp["val_episodes"])
-        teacher_steps = 0
+            validator = Validator(env_id, backend, env_kwargs, hp["val_episodes"], progress)
+        steps = {"teacher": 0, "dagger": 0}
         if hp["bc_episodes"]:
-            teacher_steps = _warm_start_rounds(
-                model, venv, hp, env_id, backend, env_kwargs, seed, validator
+            steps = _warm_start_rounds(
+                model, venv, hp, env_id, backend, env_kwargs, seed, validator, progress
             )
             # Freeze the observation statistics: drifting ones would move every input of the
             # cloned policy (and undo it within a few PPO updates).
@@ -288,6 +341,9 @@ class SB3PPO(ShippedPolicies):
             if validator is not None:
                 validator.close()
         wall = time.perf_counter() - start
+        steps["ppo"] = model.num_timesteps
+        steps["validation"] = validator.steps if validator is not None else 0
+        _report(steps)
         model.save(out / "model.zip")
         venv.save(str(out / "vecnormalize.pkl"))
         policy = export_policy(model, venv) if validator is None else validator.best
@@ -301,7 +357,7 @@ class SB3PPO(ShippedPolicies):
             env_id=env_id,
             backend=backend,
             env_kwargs=env_kwargs,
-            timesteps=model.num_timesteps + teacher_steps,
+            timesteps=steps["ppo"] + steps["teacher"] + steps["dagger"],
             seed=seed,
             wall_time_s=wall,
             hyperparameters=hp,

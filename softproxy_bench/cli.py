@@ -677,7 +677,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--agent", default="sb3-ppo", help="trainable agent (sb3-ppo, rsl-ppo)")
     train.add_argument("--backend", default=None, help="backend name (default: the ID's)")
     train.add_argument(
-        "--timesteps", type=_positive_int, default=None, help="env steps (default: per task)"
+        "--timesteps",
+        type=_positive_int,
+        default=None,
+        help="budget of env steps for the whole run: with sb3-ppo the warm start's teacher "
+        "and DAgger episodes and the validations count against it, PPO gets the rest "
+        "(default: the task's shipped recipe, unbounded warm start)",
     )
     train.add_argument("--seed", type=int, default=0)
     train.add_argument(

@@ -54,7 +54,7 @@ def test_short_training_beats_random(agent, tmp_path, random_baseline):
     )
     card = json.loads(path.with_suffix(".json").read_text())
     assert card["agent"] == agent and card["observation_shape"] == [53]
-    assert card["action_shape"] == [5] and card["timesteps"] >= 2560
+    assert card["action_shape"] == [5] and 0 < card["timesteps"] <= 2560  # the budget
     assert (tmp_path / "curve.csv").read_text().count("\n") > 2
     env = make_env(ID)
     trained = evaluate(env, learner.policy(env, path=path), 10, seed=100)

@@ -1,0 +1,71 @@
+"""``--timesteps`` bounds every env step of sb3-ppo's training, warm start included."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import pytest
+from softproxy_bench.agents import common, hyperparams, sb3
+
+ENV_ID = "Trunk-Proxy-v0"
+
+#: The shipped Trunk recipe (the shipped policy was trained with it): a budget must not
+#: change what a run without one does.
+TRUNK_WARM_START = {
+    "timesteps": 100_000,
+    "n_envs": 2,
+    "n_steps": 256,
+    "bc_episodes": 200,
+    "bc_epochs": 100,
+    "bc_noise": 0.005,
+    "bc_dagger_rounds": 2,
+    "val_episodes": 50,
+    "val_every": 10_000,
+}
+
+
+class _Count(gym.Wrapper):
+    """Adds every step of every env built to a shared tally."""
+
+    total = 0
+
+    def step(self, action: Any) -> Any:
+        _Count.total += 1
+        return super().step(action)
+
+
+def test_defaults_unchanged() -> None:
+    hp = hyperparams.defaults("sb3-ppo", "Trunk")
+    assert hp == hyperparams.HYPERPARAMS["sb3-ppo"]["Trunk"]
+    assert {k: hp[k] for k in TRUNK_WARM_START} == TRUNK_WARM_START
+
+
+@pytest.mark.parametrize("budget", [600, 2048, 5000, 100_000])
+def test_plan_fits_budget(budget: int) -> None:
+    hp = sb3.budget_plan(hyperparams.defaults("sb3-ppo", "Trunk"), budget, episode_steps=20)
+    rounds = 1 + hp["bc_dagger_rounds"]
+    validation = 20 * hp["val_episodes"]
+    warm = rounds * (20 * hp["bc_episodes"] + validation)
+    ppo = hp["timesteps"]
+    assert warm + ppo + validation * (ppo // hp["val_every"] + 1) <= budget
+    assert ppo % (hp["n_steps"] * hp["n_envs"]) == 0
+
+
+def test_train_counts_all_phases(tmp_path, monkeypatch, capsys) -> None:
+    pytest.importorskip("stable_baselines3")
+    real = sb3.make_env
+
+    def counted(*args: Any, **kwargs: Any) -> gym.Env:
+        return _Count(real(*args, **kwargs))
+
+    # n_envs=1: a DummyVecEnv steps in this process, where the tally lives.
+    monkeypatch.setattr(sb3, "make_env", counted)
+    monkeypatch.setattr(common, "make_env", counted)
+    monkeypatch.setattr(sb3, "finish", lambda *a, **k: None)  # held-out eval: not training
+    _Count.total = 0
+    budget = 2048
+    sb3.SB3PPO.train(ENV_ID, out=tmp_path, timesteps=budget, n_envs=1, progress=False, bc_epochs=2)
+    report = [line for line in capsys.readouterr().out.splitlines() if "env steps" in line]
+    assert report and f"total {_Count.total}" in report[-1]
+    assert 0 < _Count.total <= budget
