@@ -7,7 +7,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -353,37 +353,28 @@ def _policy_source(args: argparse.Namespace, env_id: str) -> tuple[Any, str, str
     return found[0], f"{found[1]} (shipped)", None
 
 
-def _positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1 (argparse names the argument in its error)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
-    if value is None or value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
+def _bounded(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
+    """An argparse type: a finite ``kind`` above ``low`` (or at it, unless ``strict``);
+    argparse names the argument in its error."""
+    relation = ">" if strict else ">="
+    name = "an integer" if kind is int else "a number"
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        inside = value is not None and np.isfinite(value)
+        if not (inside and (value > low if strict else value >= low)):
+            raise argparse.ArgumentTypeError(f"must be {name} {relation} {low:g}, got {text!r}")
+        return value
+
+    return parse
 
 
-def _nonnegative_float(text: str) -> float:
-    """An argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (np.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    """An argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (np.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return value
+_positive_int = _bounded(int, 1, strict=False)
+_nonnegative_float = _bounded(float, 0, strict=False)
+_positive_float = _bounded(float, 0, strict=True)
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
