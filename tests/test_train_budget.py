@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import gymnasium as gym
 import pytest
 from softproxy_bench.agents import common, hyperparams, sb3
+from softproxy_bench.agents.mlp import shipped_policies
 
 ENV_ID = "Trunk-Proxy-v0"
-
-#: The shipped Trunk recipe (the shipped policy was trained with it): a budget must not
-#: change what a run without one does.
-TRUNK_WARM_START = {
-    "timesteps": 100_000,
-    "n_envs": 2,
-    "n_steps": 256,
-    "bc_episodes": 200,
-    "bc_epochs": 100,
-    "bc_noise": 0.005,
-    "bc_dagger_rounds": 2,
-    "val_episodes": 50,
-    "val_every": 10_000,
-}
 
 
 class _Count(gym.Wrapper):
@@ -35,10 +23,13 @@ class _Count(gym.Wrapper):
         return super().step(action)
 
 
-def test_defaults_unchanged() -> None:
-    hp = hyperparams.defaults("sb3-ppo", "Trunk")
-    assert hp == hyperparams.HYPERPARAMS["sb3-ppo"]["Trunk"]
-    assert {k: hp[k] for k in TRUNK_WARM_START} == TRUNK_WARM_START
+def test_defaults_are_the_shipped_policys_recipe() -> None:
+    """A run without a budget trains as the shipped policy was (its card's recipe)."""
+    card = json.loads(shipped_policies("sb3-ppo")[ENV_ID].with_suffix(".json").read_text())
+    recipe, hp = card["hyperparameters"], hyperparams.defaults("sb3-ppo", "Trunk")
+    assert {"timesteps", "bc_episodes", "bc_dagger_rounds", "val_episodes"} <= recipe.keys()
+    shared = recipe.keys() & hp.keys()  # the card also records outcomes of the run
+    assert {k: hp[k] for k in shared} == {k: recipe[k] for k in shared}
 
 
 @pytest.mark.parametrize("budget", [600, 2048, 5000, 100_000])
