@@ -32,6 +32,8 @@ __all__ = [
     "Validator",
     "demonstrations",
     "finish",
+    "ppo_budget",
+    "report_steps",
 ]
 
 #: Held-out evaluation: seeds far from the training seeds (which seed only the first reset).
@@ -120,6 +122,25 @@ def demonstrations(
         float(np.mean(successes)),
         len(all_obs),
     )
+
+
+def ppo_budget(
+    budget: int, rollout: int, spent: int = 0, validation: int = 0, every: int = 1
+) -> int:
+    """The env steps left to PPO by a ``budget``: whole rollouts of ``rollout`` steps (all
+    envs together) after ``spent`` steps (a warm start), less the validations of
+    ``validation`` steps each that PPO triggers (one every ``every`` steps and one at the
+    end). 0 when not one rollout fits."""
+    ppo = (budget - spent - validation) // rollout * rollout
+    while ppo > 0 and spent + ppo + validation * (ppo // every + 1) > budget:
+        ppo -= rollout
+    return max(ppo, 0)
+
+
+def report_steps(steps: dict[str, int]) -> None:
+    """Print the env steps spent per phase (the held-out evaluation comes after)."""
+    parts = ", ".join(f"{phase} {n}" for phase, n in steps.items())
+    print(f"env steps  {parts}; total {sum(steps.values())}", flush=True)
 
 
 class StepCounter(gym.Wrapper):

@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from softproxy_bench.agents import hyperparams
-from softproxy_bench.agents.common import Curve, finish
+from softproxy_bench.agents.common import Curve, finish, ppo_budget, report_steps
 from softproxy_bench.agents.mlp import MLPPolicy, ShippedPolicies, save_policy
 
 from softproxy_bench.evaluation import make_env
@@ -234,7 +234,11 @@ class RslPPO(ShippedPolicies):
     ) -> Path:
         """Train with rsl-rl's OnPolicyRunner; return the exported ``out/policy.npz``.
 
-        ``timesteps`` is rounded up to whole iterations of n_envs × num_steps_per_env.
+        A ``timesteps`` budget bounds every env step of training: PPO gets the whole
+        iterations of n_envs × num_steps_per_env steps that fit in it (as sb3-ppo's, see
+        :func:`~softproxy_bench.agents.common.ppo_budget`). Without one the recipe's
+        timesteps run, rounded up to whole iterations. The held-out evaluation is not
+        counted.
         """
         import torch
         from rsl_rl.runners import OnPolicyRunner
@@ -245,13 +249,18 @@ class RslPPO(ShippedPolicies):
         probe = make_env(env_id, backend, env_kwargs)
         robot = probe.unwrapped.task.robot
         probe.close()
-        hp = hyperparams.defaults(NAME, robot, timesteps=timesteps, n_envs=n_envs, **overrides)
+        hp = hyperparams.defaults(NAME, robot, n_envs=n_envs, **overrides)
+        per_iteration = hp["n_envs"] * hp["num_steps_per_env"]
+        if timesteps is None:
+            iterations = max(1, -(-hp["timesteps"] // per_iteration))
+        else:
+            hp["timesteps"] = ppo_budget(timesteps, per_iteration)
+            hp["budget"] = timesteps
+            iterations = hp["timesteps"] // per_iteration
         torch.manual_seed(seed)
         torch.set_num_threads(1)
         curve = Curve(out / "curve.csv")
         env = make_vec_env(env_id, hp["n_envs"], seed, backend, env_kwargs, curve)
-        per_iteration = hp["n_envs"] * hp["num_steps_per_env"]
-        iterations = max(1, -(-hp["timesteps"] // per_iteration))
         quiet = io.StringIO()
         with contextlib.redirect_stdout(quiet):  # rsl-rl prints a block per iteration
             runner = OnPolicyRunner(env, runner_config(hp), log_dir=str(out), device="cpu")
@@ -279,6 +288,7 @@ class RslPPO(ShippedPolicies):
             curve.close()
             env.close()
         wall = time.perf_counter() - start
+        report_steps({"ppo": iterations * per_iteration})
         policy = export_policy(runner.alg.get_policy())
         path = save_policy(policy, out / "policy.npz")
         finish(

@@ -29,6 +29,8 @@ from softproxy_bench.agents.common import (
     Validator,
     demonstrations,
     finish,
+    ppo_budget,
+    report_steps,
 )
 from softproxy_bench.agents.mlp import MLPPolicy, ShippedPolicies, save_policy
 
@@ -181,17 +183,8 @@ def budget_plan(
         hp["bc_episodes"] -= 1
         warm -= rounds * episode_steps
     rollout = hp["n_steps"] * hp["n_envs"]
-    ppo = (budget - warm - validation) // rollout * rollout
-    while ppo > 0 and warm + ppo + validation * (ppo // hp["val_every"] + 1) > budget:
-        ppo -= rollout
-    hp["timesteps"] = max(ppo, 0)
+    hp["timesteps"] = ppo_budget(budget, rollout, warm, validation, hp["val_every"])
     return hp
-
-
-def _report(steps: dict[str, int]) -> None:
-    """Print the env steps spent per phase (the held-out evaluation comes after)."""
-    parts = ", ".join(f"{phase} {n}" for phase, n in steps.items())
-    print(f"env steps  {parts}; total {sum(steps.values())}", flush=True)
 
 
 def _callback(
@@ -343,7 +336,7 @@ class SB3PPO(ShippedPolicies):
         wall = time.perf_counter() - start
         steps["ppo"] = model.num_timesteps
         steps["validation"] = validator.steps if validator is not None else 0
-        _report(steps)
+        report_steps(steps)
         model.save(out / "model.zip")
         venv.save(str(out / "vecnormalize.pkl"))
         policy = export_policy(model, venv) if validator is None else validator.best
