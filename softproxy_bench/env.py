@@ -20,14 +20,15 @@ from softproxy_bench.simulation import (
 from softproxy_bench.task import Task, check_integer
 from softproxy_bench.watchdog import Watchdog
 
-__all__ = ["SoftRobotEnv"]
+__all__ = ["RegisteredEnv", "SoftRobotEnv"]
 
 
 class SoftRobotEnv(gym.Env):
     """A soft robot task composed with a physics backend.
 
-    Reached through ``gymnasium.make("{Robot}-{Proxy|FEM}-v0", **kwargs)``; the task's own
-    docstring describes its observation, action and reward.
+    Reached through ``gymnasium.make("{Robot}-{Proxy|FEM}-v0", **kwargs)``
+    (:class:`RegisteredEnv`: the ID fixes ``task`` and ``fidelity``, the other keywords are
+    these); the task's own docstring describes its observation, action and reward.
 
     Arguments:
         task: task name (entry point of ``softproxy_bench.tasks``) or a Task instance.
@@ -281,3 +282,17 @@ class SoftRobotEnv(gym.Env):
 
     def close(self) -> None:
         self.simulation.close()
+
+
+class RegisteredEnv(SoftRobotEnv):
+    """The env of a registered ID, ``gymnasium.make(env_id, **kwargs)``: the ID's task on
+    the ID's fidelity, the keywords otherwise :class:`SoftRobotEnv`'s.
+
+    Raises:
+        ValueError: ``task=`` or ``fidelity=`` given (:func:`~.registry.check_id_keywords`).
+    """
+
+    def __init__(self, env_id: str, **kwargs: Any) -> None:
+        registry.check_id_keywords(env_id, kwargs)
+        task_name, fidelity = registry.env_ids()[env_id]
+        super().__init__(task_name, fidelity, **kwargs)

@@ -4,7 +4,8 @@ Backends live in entry-point group ``softproxy_bench.backends``, tasks in
 ``softproxy_bench.tasks`` and agents (learners, baselines) in ``softproxy_bench.agents``;
 the project's own plugins are found exactly like a third party's. Every task gets the IDs
 ``{robot}-Proxy-v0`` and ``{robot}-FEM-v0`` for each fidelity
-that has at least one installed backend.
+that has at least one installed backend. An ID fixes its task and fidelity: ``gym.make``
+refuses ``task=`` and ``fidelity=`` (:func:`check_id_keywords`).
 """
 
 from __future__ import annotations
@@ -28,10 +29,12 @@ __all__ = [
     "Plugin",
     "agents",
     "backends",
+    "check_id_keywords",
     "env_ids",
     "load_agent",
     "load_backend",
     "load_task",
+    "make_transfer_env",
     "refresh",
     "register_envs",
     "tasks",
@@ -201,6 +204,45 @@ def transfer_ids() -> dict[str, str]:
     return ids
 
 
+def _id_entries() -> dict[str, tuple[str, str]]:
+    """Every registered ID mapped to (task name, fidelity or ``"transfer"``)."""
+    return {**env_ids(), **{id_: (task, "transfer") for id_, task in transfer_ids().items()}}
+
+
+def check_id_keywords(env_id: str, kwargs: dict[str, Any]) -> None:
+    """Refuse ``task=`` or ``fidelity=`` among the ``gym.make`` keywords of a registered
+    ID: the ID fixes both, and one ID must not silently build another's env.
+
+    Raises:
+        ValueError: naming the keyword, what the ID fixes and the ID to make instead.
+    """
+    key = next((k for k in ("task", "fidelity") if k in kwargs), None)
+    if key is None:
+        return
+    entries = _id_entries()
+    fixed = dict(zip(("task", "fidelity"), entries[env_id], strict=True))
+    value = kwargs[key]
+    message = f"{env_id} already fixes {key} ({fixed[key]!r}); got {key}={value!r}"
+    wanted = tuple({**fixed, key: value}.values())
+    if wanted == entries[env_id]:
+        raise ValueError(f"{message}: drop the keyword")
+    other = next((id_ for id_, entry in entries.items() if entry == wanted), None)
+    if other is not None:
+        raise ValueError(f"{message}: use gym.make({other!r}) instead")
+    message = f"{message}: make the ID you want, one of {sorted(entries)}"
+    if not isinstance(value, str):
+        message += " (or SoftRobotEnv(task, fidelity) for a Task instance)"
+    raise ValueError(message)
+
+
+def make_transfer_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """Entry point of the transfer IDs: the TransferEnv of the ID's task."""
+    check_id_keywords(env_id, kwargs)
+    from softproxy_bench.transfer import TransferEnv  # it imports the env, which imports us
+
+    return TransferEnv(transfer_ids()[env_id], **kwargs)
+
+
 def register_envs() -> None:
     """Register (or re-register) every ID with Gymnasium."""
     for id_, task_name in transfer_ids().items():
@@ -208,17 +250,17 @@ def register_envs() -> None:
             del gym.registry[id_]
         gym.register(
             id=id_,
-            entry_point="softproxy_bench.transfer:TransferEnv",
-            kwargs={"task": task_name},
+            entry_point="softproxy_bench.registry:make_transfer_env",
+            kwargs={"env_id": id_},
             max_episode_steps=load_task(task_name).max_episode_steps,
         )
-    for id_, (task_name, fidelity) in env_ids().items():
+    for id_, (task_name, _) in env_ids().items():
         task_cls = load_task(task_name)
         if id_ in gym.registry:
             del gym.registry[id_]
         gym.register(
             id=id_,
-            entry_point="softproxy_bench.env:SoftRobotEnv",
-            kwargs={"task": task_name, "fidelity": fidelity},
+            entry_point="softproxy_bench.env:RegisteredEnv",
+            kwargs={"env_id": id_},
             max_episode_steps=task_cls.max_episode_steps,
         )
