@@ -1,4 +1,5 @@
-"""``--timesteps`` bounds every env step of sb3-ppo's training, warm start included."""
+"""``--timesteps`` bounds every env step of training: sb3-ppo's warm start included, rsl-ppo's
+whole iterations."""
 
 from __future__ import annotations
 
@@ -60,3 +61,31 @@ def test_train_counts_all_phases(tmp_path, monkeypatch, capsys) -> None:
     report = [line for line in capsys.readouterr().out.splitlines() if "env steps" in line]
     assert report and f"total {_Count.total}" in report[-1]
     assert 0 < _Count.total <= budget
+
+
+@pytest.mark.parametrize("budget", [0, 39, 40, 700])
+def test_ppo_budget_is_whole_rollouts_within_budget(budget: int) -> None:
+    ppo = common.ppo_budget(budget, rollout=40)
+    assert ppo % 40 == 0 and budget - 40 < ppo <= budget
+
+
+def test_rsl_train_stays_within_budget(tmp_path, monkeypatch, capsys) -> None:
+    """A budget that is no whole number of iterations (40 steps each with one env) is not
+    rounded up: rsl-ppo takes the iterations that fit."""
+    pytest.importorskip("rsl_rl")
+    from softproxy_bench.agents import rsl
+
+    real = rsl.make_env
+
+    def counted(*args: Any, **kwargs: Any) -> gym.Env:
+        return _Count(real(*args, **kwargs))
+
+    # n_envs=1: a SyncVectorEnv steps in this process, where the tally lives.
+    monkeypatch.setattr(rsl, "make_env", counted)
+    monkeypatch.setattr(rsl, "finish", lambda *a, **k: None)  # held-out eval: not training
+    _Count.total = 0
+    budget = 300
+    rsl.RslPPO.train(ENV_ID, out=tmp_path, timesteps=budget, n_envs=1, progress=False)
+    report = [line for line in capsys.readouterr().out.splitlines() if "env steps" in line]
+    assert report and f"total {_Count.total}" in report[-1]
+    assert budget - 40 < _Count.total <= budget
