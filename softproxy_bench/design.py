@@ -406,7 +406,11 @@ class RobotDesign:
         surface: the shared outer surface mesh.
         floating: the root is a free body (a walking robot) instead of being clamped to
             the world or the base; the proxy's first beam carries the free joint.
-        friction: Coulomb friction coefficient of the body with objects and floor.
+        friction: Coulomb friction coefficient of the body with the floor (and with
+            objects, unless ``object_friction`` says otherwise).
+        object_friction: Coulomb coefficient of the body with objects; None: ``friction``.
+            A calibration fits the proxy's floor contact (its scene has no objects), so a
+            design whose objects' coefficient is known states it here and keeps it.
         n_state_points: number of skeleton state points, spread uniformly by rest arc
             length over the beams (``Simulation.skeleton_points``).
     """
@@ -422,6 +426,7 @@ class RobotDesign:
     base: BaseSlide | None = None
     floating: bool = False
     friction: float = 0.9
+    object_friction: float | None = None
     n_state_points: int = 16
 
     def __post_init__(self) -> None:
@@ -441,6 +446,13 @@ class RobotDesign:
             self.body.limb(cavity.limb)
         if not self.friction >= 0:
             raise ValueError(f"friction must be >= 0, got {self.friction}")
+        if self.object_friction is not None and not self.object_friction >= 0:
+            raise ValueError(f"object_friction must be >= 0 or None, got {self.object_friction}")
+
+    @property
+    def friction_with_objects(self) -> float:
+        """The body's Coulomb coefficient with objects."""
+        return self.friction if self.object_friction is None else self.object_friction
 
     @property
     def bending_dofs(self) -> tuple[tuple[Beam, BendingDoF], ...]:

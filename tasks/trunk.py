@@ -193,6 +193,10 @@ def trunk_design(n_segments: int = 7) -> RobotDesign:
         cables=cables,
         base=BaseSlide(axis=(1.0, 0.0, 0.0), range=BASE_RANGE, rate=0.5),
         friction=0.9,
+        # The silicone on the cube, as the FEM has it: calibration fits the proxy's floor
+        # contact, which it sees, and must not carry that fit (1.35) to the cube, which it
+        # does not (a grippier trunk flings the cube farther than the FEM does).
+        object_friction=0.9,
     )
 
 

@@ -50,10 +50,11 @@ import math
 
 import numpy as np
 import pytest
+from analytical import arc
 from softproxy_bench.backends.mujoco import MujocoProxy
 from softproxy_bench.backends.pybullet import PybulletProxy
 from softproxy_bench.backends.pybullet.simulation import HINGE_MASS
-from softproxy_bench.tasks.trunk import tapered_cylinder_surface
+from softproxy_bench.tasks.trunk import tapered_cylinder_surface, trunk_design
 
 from softproxy_bench.design import Beam, Material, RobotDesign, Scene
 
@@ -249,3 +250,41 @@ def test_a_two_percent_stiffer_beam_fails_the_check(backend):
     chain = chain_equilibrium(nominal, ei, hinge_mass)[1][-1]
     assert tip / chain - 1 == pytest.approx(1 / 1.02 - 1, abs=2e-4)
     assert abs(tip / continuum_sag(nominal, ei) - 1) > 0.01
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_diagonal_precurvature_bends_in_its_plane(backend):
+    """Both halves bent toward +y and +z at once (κ_y = κ_z = 12 1/m, |κ| = 17 1/m over
+    the Trunk's 0.195 m, weightless): the frames lie on the planar arc of curvature |κ|
+    toward (y + z)/√2, within the chord error of the straight segments (about
+    (|κ|ℓ)²/24 of the length, 0.2 %; 0.5 % asked), and within 1 mm (0.5 % of the
+    length) of its plane: 0.57 mm measured, the third-order residue of alternating the
+    hinges' order.
+
+    A segment's two hinges turned one after the other twist it by a·b/2 about its axis;
+    summed along the chain, with every segment's hinges in the same order, that turned
+    the tip 11.7 mm out of the plane on both backends.
+    """
+    design = trunk_design()
+    sim = BACKENDS[backend](design, Scene(gravity=(0.0, 0.0, 0.0)), DT)
+    component = 12.0
+    sim.actuate(np.array([component] * 4 + [0.0]))
+    sim.step(300)
+    positions = sim.frames()[0]
+    sim.close()
+    x, y, z = np.eye(3)
+    toward = (y + z) / math.sqrt(2)
+    frames = np.concatenate([positions[f] for f in sim._skeleton.beam_frames])
+    s = np.concatenate(
+        [
+            offset + np.linspace(0.0, beam.length, beam.n_segments + 1)
+            for offset, beam in zip(
+                np.cumsum([0.0] + [b.length for b in design.beams]), design.beams, strict=False
+            )
+        ]
+    )
+    expected, _ = arc(np.zeros(3), x, toward, math.sqrt(2) * component, s)
+    out_of_plane = np.abs(frames @ np.cross(x, toward))
+    assert out_of_plane.max() < 1e-3, f"{1e3 * out_of_plane.max():.2f} mm out of the plane"
+    error = np.linalg.norm(frames - expected, axis=1).max()
+    assert error < 0.005 * s[-1], f"{1e3 * error:.2f} mm from the arc"

@@ -222,13 +222,17 @@ class FEMRobot:
                 dofs, values = cable.gradient(x)
                 rows.add_unilateral(q, fem=(dofs, -values), tag=("cable", c))
         floor = self.scene.floor
-        nodes, mu = self._contact_nodes, self.design.friction
+        nodes, mu, mu_objects = (
+            self._contact_nodes,
+            self.design.friction,
+            self.design.friction_with_objects,
+        )
         if floor is not None:
             add_floor_contacts(rows, floor, nodes, x, v, h, mu, self.margin)
         for b, (body, motion) in enumerate(zip(bodies, motions, strict=True)):
             if floor is not None:
                 add_body_floor_contacts(rows, floor, b, body, motion, h, self.margin)
-            add_node_body_contacts(rows, b, body, motion, nodes, x, v, h, mu, self.margin)
+            add_node_body_contacts(rows, b, body, motion, nodes, x, v, h, mu_objects, self.margin)
         return rows
 
     def _prediction_error(self, rows: ConstraintSet, result, x: np.ndarray) -> float:

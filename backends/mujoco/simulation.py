@@ -41,7 +41,7 @@ import numpy as np
 
 from softproxy_bench.design import Beam, BendingDoF, RobotDesign, Scene
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
-from softproxy_bench.skeleton import Skeleton, SkinnedProxy
+from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order
 
 __all__ = ["MujocoProxy", "build_spec"]
 
@@ -180,21 +180,27 @@ def _add_objects(world: mujoco.MjsBody, scene: Scene) -> list[mujoco.MjsGeom]:
     return geoms
 
 
-def _add_contact_pairs(spec, floor, objects, capsules, spheres, impedance: float | None) -> None:
+def _add_contact_pairs(
+    spec, floor, objects, capsules, spheres, impedance: float | None, robot_object: float
+) -> None:
     """Every contact of the model as an explicit pair: floor–sphere, floor–object,
     object–object and capsule–object; no other geoms ever meet. ``impedance`` sets each
-    pair's solimp d (None: MuJoCo's default).
+    pair's solimp d (None: MuJoCo's default), ``robot_object`` the capsule–object pairs'
+    sliding friction.
 
     Explicit pairs skip MuJoCo's broad phase (the bodies' bounding-box sweep) and give the
-    same contacts: each pair mixes its geoms' friction and condim as a dynamic contact
-    would, by the larger of the two.
+    same contacts: each other pair mixes its geoms' friction and condim as a dynamic
+    contact would, by the larger of the two.
     """
     pairs = [(floor, geom) for geom in spheres + objects] if floor is not None else []
     pairs += [(a, b) for i, a in enumerate(objects) for b in objects[i + 1 :]]
+    robot = {capsule.name for capsule in capsules}
     pairs += [(capsule, obj) for capsule in capsules for obj in objects]
     for a, b in pairs:
         pair = spec.add_pair(geomname1=a.name, geomname2=b.name)
         slide, spin, roll = np.maximum(a.friction, b.friction)
+        if a.name in robot:
+            slide = robot_object
         pair.friction = [slide, slide, spin, roll, roll]
         pair.condim = max(a.condim, b.condim)
         if impedance is not None:
@@ -292,7 +298,7 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
                 first_body[beam.name] = body
                 if parent is None and design.floating:
                     body.add_freejoint(name=beam.name)
-            for axis_name, hinge_axis, k, wraps in joints or ():
+            for axis_name, hinge_axis, k, wraps in (joints or [])[:: hinge_order(i)]:
                 joint_name = f"{beam.name}_{i}_{axis_name}"
                 joint = body.add_joint(
                     name=joint_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=hinge_axis
@@ -341,7 +347,9 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
 
     objects = _add_objects(world, scene)
     impedance = None if design.floating else CONTACT_IMPEDANCE
-    _add_contact_pairs(spec, floor, objects, capsules, spheres, impedance)
+    _add_contact_pairs(
+        spec, floor, objects, capsules, spheres, impedance, design.friction_with_objects
+    )
     for (beam, dof), wraps, n in zip(
         design.bending_dofs, tendons, range(len(tendons)), strict=True
     ):

@@ -113,7 +113,7 @@ from scipy.optimize import nnls as _nnls
 
 from softproxy_bench.design import Beam, RobotDesign, Scene
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
-from softproxy_bench.skeleton import Skeleton, SkinnedProxy, orthonormal_frame
+from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order, orthonormal_frame
 
 
 @contextlib.contextmanager
@@ -437,6 +437,29 @@ class _Model:
     sphere_moves: np.ndarray  # (S, joints) bool
 
 
+def _floor_friction(design: RobotDesign, scene: Scene) -> float:
+    """The floor's pybullet friction F, with the robot's μ_rf / F and each object's μ_o / F.
+
+    pybullet combines two bodies' coefficients by their product, so these give each pair
+    its own: robot–floor μ_rf, object–floor μ_o and robot–object μ_rf·μ_o / F² = μ_ro for
+    F = √(μ_rf·μ_o / μ_ro) (with μ_o the smallest object coefficient, as MuJoCo's floor
+    has it; other objects meet the robot at μ_ro·μ / μ_o).
+    """
+    if not scene.objects:
+        return 1.0
+    mu_o = min(o.friction for o in scene.objects)
+    mu_rf, mu_ro = design.friction, design.friction_with_objects
+    if mu_rf == mu_ro:
+        return math.sqrt(mu_o)
+    if mu_rf <= 0 or mu_ro <= 0:
+        raise ValueError(
+            f"pybullet multiplies friction coefficients: a robot–floor coefficient of "
+            f"{mu_rf} and a robot–object one of {mu_ro} cannot both be met; give both > 0 "
+            "or the same"
+        )
+    return math.sqrt(mu_rf * mu_o / mu_ro)
+
+
 def build(
     client: int, design: RobotDesign, scene: Scene, dt: float, params: PybulletParams
 ) -> _Model:
@@ -450,12 +473,7 @@ def build(
         deterministicOverlappingPairs=1,
         **kw,
     )
-    # pybullet combines friction coefficients by product. With the floor and every object
-    # at sqrt(μ_o) and the robot at μ_robot / sqrt(μ_o), each pair gets its own
-    # coefficient: robot–object μ_robot, object–floor μ_o, robot–floor μ_robot (MuJoCo
-    # takes the larger one, μ_robot). μ_o is the smallest object coefficient, as MuJoCo's floor.
-    mu_ref = min((o.friction for o in scene.objects), default=1.0)
-    floor_friction = math.sqrt(mu_ref)
+    floor_friction = _floor_friction(design, scene)
     if scene.floor is not None:
         # A thick box, not a GEOM_PLANE: box–plane contacts start from a single point
         # (the resting cube tips by 0.5° on its first step); box–box gives the full face.
@@ -592,7 +610,7 @@ def build(
                     dsp = parent_beam.length / parent_beam.n_segments
                     parent_link, position = tip_link[parent_beam.name], [dsp, 0.0, 0.0]
                 orientation = _quat_xyzw(parent_rotation.T @ rotation)
-            hinges = _hinges(design, skeleton, b, i)
+            hinges = _hinges(design, skeleton, b, i)[:: hinge_order(i)]
             radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
                 beam.n_segments
             )
@@ -623,6 +641,9 @@ def build(
                 arm = [
                     scale * (h * beam.damping_time + theta * h * h) * x.stiffness for x in hinges
                 ]
+                # Each link's armature: its hinge's about that axis, half of it about the
+                # other two.
+                link_arm = [a / 2 * (1 + np.abs(x.axis)) for a, x in zip(arm, hinges, strict=True)]
                 link = parent_link
                 for hinge, mass, shape, group, com, inertia in (
                     (
@@ -631,7 +652,7 @@ def build(
                         sphere(len(masses), radius),  # the frame's: turning leaves it in place
                         _SPHERE,
                         [0, 0, 0],
-                        [HINGE_INERTIA + a for a in (arm[0] / 2, arm[0] / 2, arm[0])],
+                        list(HINGE_INERTIA + link_arm[0]),
                     ),
                     (
                         hinges[1],
@@ -639,7 +660,7 @@ def build(
                         capsule,
                         _CAPSULE,
                         [end / 2, 0, 0],
-                        [axial + arm[1] / 2, transverse + arm[1], transverse + arm[1] / 2],
+                        list(np.array([axial, transverse, transverse]) + link_arm[1]),
                     ),
                 ):
                     link = add_link(
