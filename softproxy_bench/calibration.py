@@ -6,7 +6,12 @@ configurations) in the robot's scene without its objects: the proxy by its confi
 command, the FEM by the shared configuration command (``task.configuration_command``).
 Twice per env step both are snapshotted: the shared surface mesh and the skeleton state
 points. The error of a snapshot is the mean distance between corresponding surface
-vertices, m. Every 5th snapshot (0, 5, 10, …) is for optimization; the others validate.
+vertices, m; the fit minimizes the mean over the calibration trajectory's snapshots.
+
+The fit is judged on a trajectory it never sees (``task.validation_actions()``: one
+episode of bang-bang and uniform random actions from their own seed, every actuator
+moving), snapshotted every ``control_dt / VALIDATION_SNAPSHOTS_PER_STEP`` so that it sees
+how fast the proxy gets somewhere, not only where it settles.
 
 The search space is one multiplicative scale per parameter group of the task
 (``task.calibration_groups``: stiffness per section, curvature limits and their ramp
@@ -56,7 +61,6 @@ __all__ = [
     "reference_file",
     "save_reference",
     "snapshot_errors",
-    "split",
     "write",
 ]
 
@@ -90,15 +94,16 @@ class Trajectory:
     skeleton: np.ndarray
 
 
-SNAPSHOTS_PER_STEP = 2
+SNAPSHOTS_PER_STEP = 2  # of the calibration trajectory
+VALIDATION_SNAPSHOTS_PER_STEP = 6  # of the held-out trajectory: 0.05 s apart on the Trunk
 
 
-def record(sim: Simulation, commands: np.ndarray, substeps: int) -> Trajectory:
+def record(sim: Simulation, commands: np.ndarray, substeps: int, snapshots: int) -> Trajectory:
     """Reset ``sim``, then per command: actuate and step ``substeps``, snapshotting
-    ``SNAPSHOTS_PER_STEP`` times evenly (the last at the end of the env step)."""
+    ``snapshots`` times evenly (the last at the end of the env step)."""
     sim.reset()
     times, surface, skeleton = [], [], []
-    cuts = np.linspace(0, substeps, SNAPSHOTS_PER_STEP + 1).round().astype(int)
+    cuts = np.linspace(0, substeps, snapshots + 1).round().astype(int)
     for command in commands:
         sim.actuate(command)
         for n in np.diff(cuts):
@@ -132,16 +137,31 @@ def _source_digest(cls: type) -> bytes:
     return digest.digest()
 
 
+def _actions(task: Task, held_out: bool) -> tuple[np.ndarray, int]:
+    """The proxy-layout actions of the calibration (or held-out) trajectory, and its
+    snapshots per env step."""
+    if held_out:
+        return np.asarray(task.validation_actions(), float), VALIDATION_SNAPSHOTS_PER_STEP
+    return np.asarray(task.calibration_actions(), float), SNAPSHOTS_PER_STEP
+
+
 def fem_reference(
-    task: Task, dt: float = 0.01, fem_options: dict[str, Any] | None = None, cache: bool = True
+    task: Task,
+    dt: float = 0.01,
+    fem_options: dict[str, Any] | None = None,
+    cache: bool = True,
+    held_out: bool = False,
 ) -> Trajectory:
-    """The FEM's trajectory under the calibration actions, cached on disk."""
+    """The FEM's trajectory under the calibration actions (``held_out``: under the
+    validation actions), cached on disk."""
     fem_options = dict(fem_options or {})
-    actions = np.asarray(task.calibration_actions(), dtype=float)
+    actions, snapshots = _actions(task, held_out)
     commands = np.array([task.configuration_command(a) for a in actions])
     fem_cls = registry.load_backend("fem", "fem")
     key = hashlib.sha256(
-        pickle.dumps((task.design, _scene(task), dt, sorted(fem_options.items()), commands))
+        pickle.dumps(
+            (task.design, _scene(task), dt, sorted(fem_options.items()), commands, snapshots)
+        )
         + _source_digest(fem_cls)
     ).hexdigest()[:20]
     path = _cache_dir() / "fem" / f"{task.robot}-{key}.npz"
@@ -149,18 +169,12 @@ def fem_reference(
         with np.load(path) as data:
             return Trajectory(data["times"], data["surface"], data["skeleton"])
     fem = fem_cls(task.design, _scene(task), dt, **fem_options)
-    trajectory = record(fem, commands, round(task.control_dt / dt))
+    trajectory = record(fem, commands, round(task.control_dt / dt), snapshots)
     fem.close()
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, **trajectory.__dict__)
     return trajectory
-
-
-def split(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(optimization, validation) snapshot indices: every 5th, and the rest."""
-    index = np.arange(n)
-    return index[::5], np.setdiff1d(index, index[::5])
 
 
 def snapshot_errors(proxy: Trajectory, reference: Trajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -189,12 +203,12 @@ def group_params(
     return params
 
 
-def proxy_commands(task: Task, design: RobotDesign) -> np.ndarray:
-    """The proxy commands of the calibration actions for a proxy built from ``design``:
-    its own κ_max scale the actions, as in an env whose parameters are those."""
+def proxy_commands(task: Task, design: RobotDesign, actions: np.ndarray) -> np.ndarray:
+    """The proxy commands of ``actions`` for a proxy built from ``design``: its own κ_max
+    scale the actions, as in an env whose parameters are those."""
     trial = copy.copy(task)
     trial.design = design
-    return np.array([trial.command(a, "proxy") for a in task.calibration_actions()])
+    return np.array([trial.command(a, "proxy") for a in actions])
 
 
 def proxy_trajectory(
@@ -203,14 +217,18 @@ def proxy_trajectory(
     params: dict[str, float],
     dt: float = 0.01,
     backend_options: dict[str, Any] | None = None,
+    held_out: bool = False,
 ) -> Trajectory:
-    """The proxy's trajectory under the calibration actions with ``params`` (any subset
-    of :func:`~softproxy_bench.params.nominal_params`, over the nominal design)."""
+    """The proxy's trajectory under the calibration actions (``held_out``: the validation
+    actions) with ``params`` (any subset of :func:`~softproxy_bench.params.nominal_params`,
+    over the nominal design)."""
     backend_cls = registry.load_backend(backend, "proxy") if isinstance(backend, str) else backend
     design = apply_params(task.design, params)
+    actions, snapshots = _actions(task, held_out)
     sim = backend_cls(design, _scene(task), dt, **(backend_options or {}))
     try:
-        return record(sim, proxy_commands(task, design), round(task.control_dt / dt))
+        commands = proxy_commands(task, design, actions)
+        return record(sim, commands, round(task.control_dt / dt), snapshots)
     finally:
         sim.close()
 
@@ -222,18 +240,20 @@ def proxy_errors(
     reference: Trajectory,
     dt: float = 0.01,
     backend_options: dict[str, Any] | None = None,
+    held_out: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per snapshot (surface, skeleton) errors of the proxy with ``params`` against
-    ``reference``, m; a diverged simulation scores ``DIVERGED_ERROR`` everywhere."""
+    ``reference`` (the FEM's calibration trajectory, or with ``held_out`` its held-out
+    one), m; a diverged simulation scores ``DIVERGED_ERROR`` everywhere."""
     try:
-        trajectory = proxy_trajectory(task, backend, params, dt, backend_options)
+        trajectory = proxy_trajectory(task, backend, params, dt, backend_options, held_out)
     except SimulationDiverged:
         failed = np.full(len(reference.times), DIVERGED_ERROR)
         return failed, failed.copy()
     if trajectory.surface.shape != reference.surface.shape:
         raise ValueError(
             f"the reference has {len(reference.times)} snapshots, the proxy "
-            f"{len(trajectory.times)}: not the same calibration trajectory"
+            f"{len(trajectory.times)}: not the same trajectory"
         )
     return snapshot_errors(trajectory, reference)
 
@@ -249,10 +269,12 @@ def _scale_range(group: str) -> tuple[float, float]:
 class CalibrationResult:
     """What a calibration found and how well it fits.
 
-    Errors are mean surface-vertex distances, m (``skeleton_*``: skeleton state points);
-    ``*_percent`` in % of the task's characteristic length. ``nominal_*`` are the
-    uncalibrated design's. ``wall_time`` is the optimization's (the FEM reference is
-    computed once beforehand, ``reference_time``, and cached).
+    Errors are mean surface-vertex distances, m (``skeleton_*``: skeleton state points):
+    ``optimization_*`` over the calibration trajectory the fit minimizes, ``validation_*``
+    over the held-out trajectory (module docstring); ``*_percent`` in % of the task's
+    characteristic length. ``nominal_*`` are the uncalibrated design's. ``wall_time`` is
+    the optimization's (the FEM references are computed once beforehand,
+    ``reference_time``, and cached).
     """
 
     robot: str
@@ -270,11 +292,14 @@ class CalibrationResult:
     sampler: str
     wall_time: float
     snapshot_errors: list[float] = field(default_factory=list)
+    validation_snapshot_errors: list[float] = field(default_factory=list)
     nominal_optimization_error: float = float("nan")
     nominal_validation_error: float = float("nan")
     reference_time: float = float("nan")
     reference: str = ""
     reference_sha256: str = ""
+    validation_reference: str = ""
+    validation_reference_sha256: str = ""
     date: str = ""
     note: str = ""  # what became of the record after its fit (:func:`revalidate`)
 
@@ -292,8 +317,8 @@ class CalibrationResult:
         """A markdown table of the fit."""
         mm = 1000.0
         rows = [
-            ("optimization (every 5th snapshot)", self.optimization_error),
-            ("validation (the others)", self.validation_error),
+            ("optimization (the calibration trajectory)", self.optimization_error),
+            ("validation (the held-out trajectory)", self.validation_error),
             ("optimization, skeleton points", self.skeleton_optimization_error),
             ("validation, skeleton points", self.skeleton_validation_error),
             ("optimization, uncalibrated design", self.nominal_optimization_error),
@@ -317,27 +342,37 @@ class CalibrationResult:
         return "\n".join(lines)
 
     def plot(self, path: str | Path) -> Path:
-        """PNG of the error per snapshot, optimization and validation marked."""
+        """PNG of the error per snapshot: the calibration trajectory's, the held-out one's."""
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        errors = 1000.0 * np.asarray(self.snapshot_errors)
-        opt, val = split(len(errors))
-        fig, ax = plt.subplots(figsize=(8, 3.4))
-        ax.plot(errors, color="0.7", lw=1)
-        ax.plot(opt, errors[opt], "o", ms=4, label="optimization")
-        ax.plot(val, errors[val], ".", label="validation")
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5.6))
         limit = 30.0 * self.characteristic_length  # 3 % of the length, mm
-        ax.axhline(limit, color="C3", lw=0.8, ls="--", label="3 % of the length")
-        ax.set_xlabel(f"snapshot ({SNAPSHOTS_PER_STEP} per env step)")
-        ax.set_ylabel("mean surface error (mm)")
-        ax.set_title(
-            f"{self.robot} proxy on {self.backend} vs FEM: validation "
-            f"{mm_(self.validation_error)} mm ({self.percent(self.validation_error):.1f} %)"
-        )
-        ax.legend(fontsize=8)
+        for ax, errors, mean, what, per_step in (
+            (
+                axes[0],
+                self.snapshot_errors,
+                self.optimization_error,
+                "optimization",
+                SNAPSHOTS_PER_STEP,
+            ),
+            (
+                axes[1],
+                self.validation_snapshot_errors,
+                self.validation_error,
+                "held-out validation",
+                VALIDATION_SNAPSHOTS_PER_STEP,
+            ),
+        ):
+            ax.plot(1000.0 * np.asarray(errors), ".-", ms=3, lw=0.8)
+            ax.axhline(limit, color="C3", lw=0.8, ls="--", label="3 % of the length")
+            ax.set_xlabel(f"snapshot ({per_step} per env step)")
+            ax.set_ylabel("mean surface error (mm)")
+            ax.set_title(f"{what}: {mm_(mean)} mm ({self.percent(mean):.1f} %)", fontsize=9)
+            ax.legend(fontsize=8)
+        fig.suptitle(f"{self.robot} proxy on {self.backend} vs FEM", fontsize=10)
         fig.tight_layout()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -359,6 +394,7 @@ def calibrate(
     reference: Trajectory | None = None,
     fem_options: dict[str, Any] | None = None,
     sampler: str = "gp",
+    validation: Trajectory | None = None,
     groups: dict[str, tuple[str, ...]] | None = None,
     backend_options: dict[str, Any] | None = None,
     progress: bool = False,
@@ -375,6 +411,8 @@ def calibrate(
         reference: the trajectory to fit; None computes (or loads) the FEM's.
         fem_options: FEM backend keywords for the reference (e.g. ``resolution``).
         sampler: ``"gp"`` (Gaussian process) or ``"tpe"``.
+        validation: the held-out trajectory the fit is judged on; None computes (or
+            loads) the FEM's.
         groups: parameter groups to fit; None takes ``task.calibration_groups``.
         backend_options: proxy backend keywords.
         progress: show optuna's progress bar.
@@ -388,22 +426,27 @@ def calibrate(
     for group in groups:
         _scale_range(group)  # a group that names no kind fails before any simulation
     reference_time = float("nan")
-    if reference is None:
+    if reference is None or validation is None:
         begin = time.perf_counter()
-        reference = fem_reference(task, dt, fem_options)
+        if reference is None:
+            reference = fem_reference(task, dt, fem_options)
+        if validation is None:
+            validation = fem_reference(task, dt, fem_options, held_out=True)
         reference_time = time.perf_counter() - begin
     start = time.perf_counter()
     backend_cls = registry.load_backend(backend, "proxy")
     nominal = nominal_params(task.design) if nominal is None else dict(nominal)
-    opt, val = split(len(reference.times))
 
     def errors(params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
         return proxy_errors(task, backend_cls, params, reference, dt, backend_options)
 
+    def held_out_errors(params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        return proxy_errors(task, backend_cls, params, validation, dt, backend_options, True)
+
     def objective(trial: optuna.Trial) -> float:
         scales = {g: trial.suggest_float(g, *_scale_range(g), log=True) for g in groups}
         surface, _ = errors(group_params(nominal, groups, scales))
-        return float(surface[opt].mean())
+        return float(surface.mean())
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     if sampler == "gp":
@@ -427,6 +470,7 @@ def calibrate(
     scales = dict(study.best_params)
     params = group_params(nominal, groups, scales)
     surface, skeleton = errors(params)
+    held_out, held_out_skeleton = held_out_errors(params)
     # The record holds what was fitted (and any start that is not the design's own): a
     # parameter no group covers stays the design's, so a task argument that sets it (the
     # Multigait's friction) keeps its effect in an env that loads the record.
@@ -434,6 +478,7 @@ def calibrate(
     design = nominal_params(task.design)
     params = {n: v for n, v in params.items() if n in fitted or v != design[n]}
     nominal_surface, _ = errors(nominal)
+    nominal_held_out, _ = held_out_errors(nominal)
     wall_time = time.perf_counter() - start
     return CalibrationResult(
         robot=task.robot,
@@ -441,18 +486,19 @@ def calibrate(
         params=params,
         scales=scales,
         loss=float(study.best_value),
-        optimization_error=float(surface[opt].mean()),
-        validation_error=float(surface[val].mean()),
-        skeleton_optimization_error=float(skeleton[opt].mean()),
-        skeleton_validation_error=float(skeleton[val].mean()),
+        optimization_error=float(surface.mean()),
+        validation_error=float(held_out.mean()),
+        skeleton_optimization_error=float(skeleton.mean()),
+        skeleton_validation_error=float(held_out_skeleton.mean()),
         characteristic_length=float(task.characteristic_length),
         trials=trials,
         seed=seed,
         sampler=sampler,
         wall_time=wall_time,
         snapshot_errors=[float(e) for e in surface],
-        nominal_optimization_error=float(nominal_surface[opt].mean()),
-        nominal_validation_error=float(nominal_surface[val].mean()),
+        validation_snapshot_errors=[float(e) for e in held_out],
+        nominal_optimization_error=float(nominal_surface.mean()),
+        nominal_validation_error=float(nominal_held_out.mean()),
         reference_time=reference_time,
         date=datetime.date.today().isoformat(),
     )
@@ -465,30 +511,48 @@ def revalidate(
 
     For a change of the proxy's structure that the parameters still fit (the Trunk's
     segments per half, say): the errors, per-snapshot errors and the uncalibrated design's
-    errors are computed again against the record's own reference; the fit's provenance
-    (trials, seed, wall time, loss, date) stays, and ``note`` says what changed. Writes
-    the record and its plot (to ``out``, with a copy of the reference, or by default to the
-    shipped place) and returns it.
+    errors are computed again against the record's own references (a record without a
+    held-out one gets the FEM's, computed or loaded from the cache, and shipped beside
+    it); the fit's provenance (trials, seed, wall time, loss, date) stays, and ``note``
+    says what changed. Writes the record and its plot (to ``out``, with copies of the
+    references, or by default to the shipped place) and returns it.
     """
     path = task.params_file(backend)
     record = load_params_file(path)
-    reference = load_reference(path.parent / record["reference"])
-    if reference_digest(reference) != record["reference_sha256"]:
-        raise ValueError(f"{path}: its reference file does not match its sha256")
+    references = []
+    for key, held_out in (("reference", False), ("validation_reference", True)):
+        if record.get(key):
+            trajectory = load_reference(path.parent / record[key])
+            if reference_digest(trajectory) != record[f"{key}_sha256"]:
+                raise ValueError(f"{path}: its {key} file does not match its sha256")
+        else:
+            trajectory = fem_reference(task, dt, held_out=held_out)
+        references.append(trajectory)
+    reference, validation = references
     names = {f.name for f in fields(CalibrationResult)}
     result = CalibrationResult(**{k: v for k, v in record.items() if k in names})
-    opt, val = split(len(reference.times))
-    surface, skeleton = proxy_errors(task, backend, record["params"], reference, dt)
-    nominal, _ = proxy_errors(task, backend, nominal_params(task.design), reference, dt)
-    result.optimization_error = float(surface[opt].mean())
-    result.validation_error = float(surface[val].mean())
-    result.skeleton_optimization_error = float(skeleton[opt].mean())
-    result.skeleton_validation_error = float(skeleton[val].mean())
+    params, nominal = record["params"], nominal_params(task.design)
+    surface, skeleton = proxy_errors(task, backend, params, reference, dt)
+    held_out, held_out_skeleton = proxy_errors(task, backend, params, validation, dt, None, True)
+    nominal_surface, _ = proxy_errors(task, backend, nominal, reference, dt)
+    nominal_held_out, _ = proxy_errors(task, backend, nominal, validation, dt, None, True)
+    result.optimization_error = float(surface.mean())
+    result.validation_error = float(held_out.mean())
+    result.skeleton_optimization_error = float(skeleton.mean())
+    result.skeleton_validation_error = float(held_out_skeleton.mean())
     result.snapshot_errors = [float(e) for e in surface]
-    result.nominal_optimization_error = float(nominal[opt].mean())
-    result.nominal_validation_error = float(nominal[val].mean())
+    result.validation_snapshot_errors = [float(e) for e in held_out]
+    result.nominal_optimization_error = float(nominal_surface.mean())
+    result.nominal_validation_error = float(nominal_held_out.mean())
     result.note = note
-    write(result, task, out, None if out is None else reference)
+    shipped_validation = bool(record.get("validation_reference"))
+    write(
+        result,
+        task,
+        out,
+        None if out is None else reference,
+        None if out is None and shipped_validation else validation,
+    )
     return result
 
 
@@ -535,10 +599,11 @@ def load_reference(path: str | Path) -> Trajectory:
         )
 
 
-def reference_file(task: Task, folder: str | Path | None = None) -> Path:
-    """Where the FEM reference a task's shipped records were fitted to lives."""
+def reference_file(task: Task, folder: str | Path | None = None, held_out: bool = False) -> Path:
+    """Where the FEM reference a task's shipped records were fitted to lives (with
+    ``held_out``: the held-out trajectory they are validated on)."""
     folder = task.params_file("fem").parent if folder is None else Path(folder)
-    return folder / f"{task.robot}-fem-reference.npz"
+    return folder / f"{task.robot}-fem-{'validation' if held_out else 'reference'}.npz"
 
 
 def write(
@@ -546,19 +611,25 @@ def write(
     task: Task,
     out: str | Path | None = None,
     reference: Trajectory | None = None,
+    validation: Trajectory | None = None,
 ) -> Path:
     """Save the record where the task ships its parameters (or under ``out``), with the
-    error plot beside it and, given one, the reference it was fitted to (quantized,
-    shared by the backends' records); returns the JSON path."""
+    error plot beside it and, given them, the reference it was fitted to and the held-out
+    one it was validated on (quantized, shared by the backends' records); returns the
+    JSON path."""
     path = (
         task.params_file(result.backend)
         if out is None
         else Path(out) / (f"{result.robot}-{result.backend}.json")
     )
-    if reference is not None:
-        ref_path = save_reference(reference_file(task, path.parent), reference)
-        result.reference = ref_path.name
-        result.reference_sha256 = reference_digest(reference)
+    for trajectory, prefix, held_out in (
+        (reference, "reference", False),
+        (validation, "validation_reference", True),
+    ):
+        if trajectory is not None:
+            saved = save_reference(reference_file(task, path.parent, held_out), trajectory)
+            setattr(result, prefix, saved.name)
+            setattr(result, f"{prefix}_sha256", reference_digest(trajectory))
     save_params_file(path, result.record())
     result.plot(path.with_suffix(".png"))
     return path

@@ -715,19 +715,32 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         print(f"note: {result.note}")
         print(f"parameters {_record_path(task, args.backend, out)}")
         return 0
-    if args.reference and not Path(args.reference).is_file():
-        raise _BadInput(
-            f"--reference {args.reference}: no such file; give a stored reference (.npz), "
-            f"e.g. {calibration.reference_file(task)}"
-        )
+    for flag, given, held_out in (
+        ("--reference", args.reference, False),
+        ("--validation", args.validation, True),
+    ):
+        if given and not Path(given).is_file():
+            raise _BadInput(
+                f"{flag} {given}: no such file; give a stored reference (.npz), "
+                f"e.g. {calibration.reference_file(task, held_out=held_out)}"
+            )
     fem_options = {"resolution": args.fem_resolution} if args.fem_resolution else {}
     begin = time.perf_counter()
-    if args.reference:
-        print(f"reference trajectory {args.reference}", flush=True)
-        reference = calibration.load_reference(args.reference)
-    else:
-        print(f"FEM reference of {task.robot} (computed once, then cached) ...", flush=True)
-        reference = calibration.fem_reference(task, args.dt, fem_options)
+    references = []
+    for given, held_out, what in (
+        (args.reference, False, "calibration"),
+        (args.validation, True, "held-out"),
+    ):
+        if given:
+            print(f"{what} trajectory {given}", flush=True)
+            references.append(calibration.load_reference(given))
+        else:
+            print(
+                f"FEM {what} trajectory of {task.robot} (computed once, then cached) ...",
+                flush=True,
+            )
+            references.append(calibration.fem_reference(task, args.dt, fem_options, True, held_out))
+    reference, validation = references
     reference_time = time.perf_counter() - begin
     result = calibration.calibrate(
         task,
@@ -738,13 +751,14 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         reference=reference,
         sampler=args.sampler,
         progress=not args.no_progress,
+        validation=validation,
     )
     result.reference_time = reference_time
-    path = calibration.write(result, task, out, reference)
+    path = calibration.write(result, task, out, reference, validation)
     print(result.report())
     print(f"parameters {path}")
     print(f"plot       {path.with_suffix('.png')}")
-    print(f"reference  {path.parent / result.reference}")
+    print(f"references {path.parent / result.reference}, {result.validation_reference}")
     return 0
 
 
@@ -869,6 +883,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="fit to a stored reference trajectory (.npz, e.g. the shipped one) instead of "
         "computing the FEM's",
+    )
+    calibrate.add_argument(
+        "--validation",
+        default=None,
+        help="judge the fit on a stored held-out trajectory (.npz, e.g. the shipped one) "
+        "instead of computing the FEM's",
     )
     calibrate.add_argument("--no-progress", action="store_true", help="no progress bar")
     calibrate.add_argument(

@@ -25,6 +25,7 @@ from softproxy_bench.simulation import Fidelity, Simulation
 
 __all__ = [
     "FRICTION_MAX",
+    "VALIDATION_SEED",
     "Task",
     "check_flag",
     "check_integer",
@@ -38,6 +39,9 @@ __all__ = [
 # 1.1 mm at μ = 2, 5 mm at 3 and 84 mm at 10, the Trunk's cube by up to 3 mm at 2, 80 mm
 # at 5 and through the floor at 10. (pybullet and the FEM held at 10.)
 FRICTION_MAX = 2.0
+# Seed of a calibration's held-out trajectory (:meth:`Task.validation_actions`), apart from
+# the evaluation seeds (10 000 on) and the fuzzer's (0, 1).
+VALIDATION_SEED = 12345
 
 
 def _why(why: str) -> str:
@@ -199,6 +203,19 @@ class Task(abc.ABC):
         """(T, A) proxy-layout actions, one per env step, of extreme and resting
         configurations that calibration drives both models through."""
         raise NotImplementedError(f"{type(self).__name__} has no calibration trajectory")
+
+    def validation_actions(self) -> np.ndarray:
+        """(T, A) proxy-layout actions of the held-out trajectory a calibration is judged
+        on: one episode of actions the fit never sees, drawn from ``VALIDATION_SEED``,
+        its first half bang-bang (every component ±1), its second half uniform, every
+        actuator moving (the Trunk's base included), as a policy and the fuzzer drive
+        them."""
+        shape = self.action_space("proxy").shape
+        rng = np.random.default_rng(VALIDATION_SEED)
+        half = self.max_episode_steps // 2
+        bang = rng.choice([-1.0, 1.0], (half, *shape))
+        uniform = rng.uniform(-1.0, 1.0, (self.max_episode_steps - half, *shape))
+        return np.vstack([bang, uniform])
 
     def params_file(self, backend: str) -> Path:
         """Where this task's calibrated parameters for a proxy backend are shipped:

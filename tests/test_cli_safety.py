@@ -17,6 +17,7 @@ from softproxy_bench import calibration, cli
 
 SHIPPED = CubePush().params_file("mujoco")  # the installed package's record
 REFERENCE = calibration.reference_file(CubePush())
+VALIDATION = calibration.reference_file(CubePush(), held_out=True)
 PROXY_POLICY = cli.registry.load_agent("sb3-ppo").shipped()["Trunk-Proxy-v0"]
 
 
@@ -27,12 +28,13 @@ def _digests(folder: Path) -> dict[str, str]:
 @pytest.fixture
 def shipped_in(tmp_path, monkeypatch):
     """The Trunk task with its shipped place moved to ``tmp_path/shipped`` (holding copies
-    of the real record and reference), and the working directory ``tmp_path/work``: a
+    of the real record and references), and the working directory ``tmp_path/work``: a
     calibration that wrongly ships writes there, never into the package."""
     shipped = tmp_path / "shipped"
     shipped.mkdir()
     shutil.copy(SHIPPED, shipped)
     shutil.copy(REFERENCE, shipped)
+    shutil.copy(VALIDATION, shipped)
 
     class Trunk(CubePush):
         def params_file(self, backend: str) -> Path:
@@ -48,21 +50,23 @@ def shipped_in(tmp_path, monkeypatch):
 
 
 CALIBRATE = ["calibrate", "Trunk", "--trials", "2", "--sampler", "tpe", "--no-progress"]
+CALIBRATE += ["--reference", str(REFERENCE), "--validation", str(VALIDATION)]
 
 
 def test_calibrate_writes_under_the_working_directory_by_default(shipped_in, capsys):
     before = _digests(shipped_in)
-    assert cli.main([*CALIBRATE, "--reference", str(REFERENCE)]) == 0
+    assert cli.main(CALIBRATE) == 0
     out = Path("calibration")
     assert (out / "Trunk-mujoco.json").is_file() and (out / "Trunk-mujoco.png").is_file()
     assert (out / "Trunk-fem-reference.npz").is_file()
+    assert (out / "Trunk-fem-validation.npz").is_file()
     assert _digests(shipped_in) == before
     assert f"parameters {out / 'Trunk-mujoco.json'}" in capsys.readouterr().out
 
 
 def test_calibrate_ship_writes_the_shipped_record(shipped_in):
     before = _digests(shipped_in)
-    assert cli.main([*CALIBRATE, "--reference", str(REFERENCE), "--ship"]) == 0
+    assert cli.main([*CALIBRATE, "--ship"]) == 0
     after = _digests(shipped_in)
     assert after["Trunk-mujoco.json"] != before["Trunk-mujoco.json"]
     assert "Trunk-mujoco.png" in after
