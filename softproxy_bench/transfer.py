@@ -27,6 +27,7 @@ import numpy as np
 
 from softproxy_bench.env import SoftRobotEnv
 from softproxy_bench.inverse import QP_SOLVERS, InverseProblem, solve_inverse
+from softproxy_bench.render import DEFAULT_HEIGHT, DEFAULT_WIDTH
 from softproxy_bench.simulation import SimulationDiverged
 from softproxy_bench.task import check_integer, check_number
 
@@ -72,6 +73,10 @@ class TransferEnv(gym.Env):
         dt: the time step of both models, s.
         params, param_noise, noise_seed: the proxy's parameters (as ``SoftRobotEnv``).
         fem_options: keywords of the FEM backend (a mesh ``resolution``, say).
+        render_mode: None or ``"rgb_array"``: ``render()`` returns the proxy's frame
+            (left; where it realigned) beside the FEM's (right), each ``width`` ×
+            ``height`` px, drawn as ``SoftRobotEnv`` draws them.
+        width, height: each model's frame, px.
         **task_kwargs: passed to both task instances (the same goals for the same seed).
 
     Info keys: the FEM env's (``is_success``, the task's keys, ``reward_*``), then
@@ -86,7 +91,7 @@ class TransferEnv(gym.Env):
     seed's infos differ, which Gymnasium's determinism check refuses.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
     _STATUS_ORDER: ClassVar[tuple[str, ...]] = ("optimal", "relaxed", "failed")
 
     def __init__(
@@ -103,6 +108,9 @@ class TransferEnv(gym.Env):
         param_noise: float = 0.0,
         noise_seed: int | None = None,
         fem_options: dict[str, Any] | None = None,
+        render_mode: str | None = None,
+        width: int = DEFAULT_WIDTH,
+        height: int = DEFAULT_HEIGHT,
         **task_kwargs: Any,
     ) -> None:
         self.epsilon = check_number("epsilon", epsilon, low=0.0)
@@ -117,11 +125,24 @@ class TransferEnv(gym.Env):
             params=params,
             param_noise=param_noise,
             noise_seed=noise_seed,
+            render_mode=render_mode,
+            width=width,
+            height=height,
             **task_kwargs,
         )
         self.fem = SoftRobotEnv(
-            task, "fem", dt=dt, backend_options=fem_options, command="configuration", **task_kwargs
+            task,
+            "fem",
+            dt=dt,
+            backend_options=fem_options,
+            command="configuration",
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            **task_kwargs,
         )
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_fps": self.proxy.metadata["render_fps"]}
         if not isinstance(self.fem.simulation, InverseModel):
             raise ValueError(
                 f"the {self.fem.task.robot} FEM model ({type(self.fem.simulation).__name__}) "
@@ -233,6 +254,13 @@ class TransferEnv(gym.Env):
         merged["tracking_error"] = float(np.linalg.norm(gap, axis=1).mean())
         merged["actuation"] = self.fem.simulation.actuation
         return merged
+
+    def render(self) -> np.ndarray | None:
+        """The proxy's frame beside the FEM's, (height, 2·width, 3) uint8, in
+        ``"rgb_array"`` mode; None without a render mode (with Gymnasium's warning)."""
+        if self.render_mode is None:
+            return self.fem.render()
+        return np.concatenate([self.proxy.render(), self.fem.render()], axis=1)
 
     def close(self) -> None:
         self.proxy.close()

@@ -379,3 +379,19 @@ def test_sb3_make_vec_env_makes_rendering_workers_without_warnings():
     assert vec.render_mode == "rgb_array"
     assert [i.shape for i in images] == [(240, 320, 3)] * 2
     vec.close()
+
+
+@pytest.mark.parametrize("env_id", ["Trunk-Transfer-v0", "Multigait-Transfer-v0"])
+def test_a_transfer_env_renders_the_proxy_beside_the_fem(env_id):
+    """``render_mode="rgb_array"`` on a transfer ID: the proxy's frame (left) beside the
+    FEM's (right), each as its own env draws it; None is accepted too."""
+    env = gym.make(env_id, render_mode="rgb_array", width=96, height=64)
+    assert env.metadata["render_fps"] == pytest.approx(1.0 / env.unwrapped.task.control_dt)
+    env.reset(seed=0)
+    frame = env.render()
+    inner = env.unwrapped
+    assert frame.shape == (64, 192, 3) and frame.dtype == np.uint8
+    np.testing.assert_array_equal(frame[:, :96], inner.proxy.render())
+    np.testing.assert_array_equal(frame[:, 96:], inner.fem.render())
+    env.close()
+    assert gym.make(env_id, render_mode=None).render_mode is None
