@@ -334,8 +334,8 @@ class _Clip:
 
 
 def test_record_video_gets_every_frame_at_the_env_fps(monkeypatch, tmp_path):
-    # moviepy is optional (and not installed here): RecordVideo's writer is stubbed, the
-    # wrapper and the frames it collects are real.
+    # RecordVideo's writer is stubbed to see the frames it is given; the wrapper is real
+    # (the next test writes the file with moviepy itself).
     stub = types.ModuleType("moviepy.video.io.ImageSequenceClip")
     stub.ImageSequenceClip = _Clip
     for name in ("moviepy", "moviepy.video", "moviepy.video.io"):
@@ -358,7 +358,6 @@ def test_record_video_gets_every_frame_at_the_env_fps(monkeypatch, tmp_path):
 
 
 def test_record_video_writes_a_video(tmp_path):
-    pytest.importorskip("moviepy")
     env = gym.wrappers.RecordVideo(
         make("Trunk-Proxy-v0", render_mode="rgb_array"), str(tmp_path / "videos")
     )
