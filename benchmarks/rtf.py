@@ -23,6 +23,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from softproxy_bench.tasks.multigait import GAIT
 
 from softproxy_bench import registry
 
@@ -34,16 +35,6 @@ PAPER = {
     "Multigait-Proxy-v0": (0.57, 1.06, 1.51),
     "Multigait-FEM-v0": (0.002, 0.004, 0.006),
 }
-# The paper's gait as (centre, front, rear) group switches, one per env step.
-GAIT = (
-    (-1, -1, 1),
-    (1, -1, 1),
-    (1, -1, 1),
-    (1, 1, 1),
-    (1, 1, -1),
-    (-1, 1, -1),
-    (-1, -1, -1),
-)
 
 
 def scripted_action(robot: str, shape: tuple[int, ...], k: int) -> np.ndarray:

@@ -160,6 +160,13 @@ class Beam:
         i_y, i_z = self.second_moments
         return self.young * i_y, self.young * i_z
 
+    def stiffness_about(self, rotation: np.ndarray, axis: np.ndarray) -> float:
+        """E·I (N·m²) for bending about world ``axis`` with the beam's rest frame at
+        ``rotation`` (3, 3): about local z it bends toward y (E·I_y), about local y toward
+        z (E·I_z)."""
+        ei_y, ei_z = self.bending_stiffnesses
+        return ei_y * float(axis @ rotation[:, 2]) ** 2 + ei_z * float(axis @ rotation[:, 1]) ** 2
+
     @property
     def bending_stiffness(self) -> float:
         """E·I of a circular section, N·m² (a rectangle has two: ``bending_stiffnesses``)."""

@@ -84,13 +84,6 @@ def _quat_z_to(normal) -> np.ndarray:
     return quat
 
 
-def _stiffness_about(beam: Beam, rotation: np.ndarray, axis: np.ndarray) -> float:
-    """E·I (N·m²) of ``beam`` (rest frame ``rotation``) for bending about world ``axis``:
-    about local z it bends toward y (E·I_y), about local y toward z (E·I_z)."""
-    ei_y, ei_z = beam.bending_stiffnesses
-    return ei_y * float(axis @ rotation[:, 2]) ** 2 + ei_z * float(axis @ rotation[:, 1]) ** 2
-
-
 def _gear(beam: Beam, dof: BendingDoF, rotation: np.ndarray) -> float:
     """E·I (N·m²) of ``beam`` (rest frame ``rotation``) in the DoF's bending direction:
     the motor's ctrl is then the curvature, 1/m."""
@@ -119,7 +112,7 @@ def _joints(beam, rotation, ds, shares, clamped=False, series=None):
     ):
         if series is not None:
             parent, dsp, parent_rotation = series
-            eip = _stiffness_about(parent, parent_rotation, world_axis)
+            eip = parent.stiffness_about(parent_rotation, world_axis)
             k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
         else:
             k = (2.0 if clamped else 1.0) * ei / ds

@@ -111,7 +111,7 @@ from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.optimize import nnls as _nnls
 
-from softproxy_bench.design import Beam, RobotDesign, Scene
+from softproxy_bench.design import RobotDesign, Scene
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order, orthonormal_frame
 
@@ -339,13 +339,6 @@ def _matrices(quats: np.ndarray) -> np.ndarray:
     )
 
 
-def _stiffness_about(beam: Beam, rotation: np.ndarray, axis: np.ndarray) -> float:
-    """E·I (N·m²) of ``beam`` (rest frame ``rotation``) for bending about world ``axis``:
-    about local z it bends toward y (E·I_y), about local y toward z (E·I_z)."""
-    ei_y, ei_z = beam.bending_stiffnesses
-    return ei_y * float(axis @ rotation[:, 2]) ** 2 + ei_z * float(axis @ rotation[:, 1]) ** 2
-
-
 @dataclass(frozen=True)
 class _Hinge:
     """One bending joint: local axis, stiffness k (N·m/rad) and its pre-curvature torque
@@ -399,7 +392,7 @@ def _hinges(design: RobotDesign, skeleton: Skeleton, b: int, i: int) -> list[_Hi
     ):
         if series is not None:
             parent, dsp, parent_rotation = series
-            eip = _stiffness_about(parent, parent_rotation, world_axis)
+            eip = parent.stiffness_about(parent_rotation, world_axis)
             k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
         else:
             k = (2.0 if clamped else 1.0) * ei / ds
