@@ -762,6 +762,94 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from softproxy_bench.bench import demo
+
+    result = demo.run_demo(args.robot, args.out, args.steps, args.seed)
+    shortened = (
+        "the full episode"
+        if result.steps >= result.full_steps
+        else f"of the full episode's {result.full_steps}: --steps {result.full_steps} plays it all"
+    )
+    print(
+        f"\n{result.robot}: {result.agent}'s shipped policy, reset seed {args.seed}, at most "
+        f"{result.steps} env steps ({shortened})\n"
+    )
+    print(demo.demo_table(result))
+    fem = result.fem
+    print(
+        f"\ngap        |FEM − proxy| {result.gap:.1%} of the robot's length; tracking error "
+        f"{fem['tracking_error'] * 1e3:.2f} mm (FEM's skeleton to the proxy's, mean over steps)"
+    )
+    if fem["diverged"]:
+        print(f"diverged   {fem['diverged_reason']} (FEM)")
+    print("wall times: the proxy's unrecorded, the FEM's with its QPs and its recording")
+    print(f"recording  {result.recording} (proxy/ and fem/ side by side on one sim_time)")
+    print(f"open it    rerun {result.recording}")
+    return 0
+
+
+def _suite(given: str) -> Any:
+    """``bench --suite``: a named suite or a suite's JSON file."""
+    from softproxy_bench.bench import SUITES, Suite
+
+    if given in SUITES:
+        return SUITES[given]
+    path = Path(given)
+    if not path.is_file():
+        raise _BadInput(f"--suite {given}: no such suite or file; use one of {sorted(SUITES)}")
+    try:
+        return Suite.from_dict(json.loads(path.read_text()))
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as err:
+        raise _BadInput(
+            f"--suite {given} is no suite file ({type(err).__name__}: {err}); write one "
+            "as Suite.as_dict() does"
+        ) from None
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from softproxy_bench.bench import ExecutorUnavailable, leaderboard, run_suite, store
+
+    suite = _suite(args.suite)
+    out = Path(args.out or f"out/bench/{suite.name}")
+    try:
+        result = run_suite(suite, out, args.workers, args.executor, not args.no_progress)
+    except ExecutorUnavailable as err:
+        raise _BadInput(str(err)) from None
+    print(
+        f"suite {suite.name}: {len(result.done)} runs done, {len(result.skipped)} already "
+        f"finished, {len(result.failed)} failed; records in {out / 'runs'}"
+    )
+    for run_id, error in result.failed.items():
+        print(f"failed     {run_id}: {error}", file=sys.stderr)
+    ran = {config.run_id for config in suite.runs()}  # not another suite's in the folder
+    records = [r for r in store.read_records(out)[0] if r["run_id"] in ran]
+    if records:
+        md, png = leaderboard.write(records, out)
+        print(f"leaderboard {md}, plot {png}")
+    return 1 if result.failed else 0
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from softproxy_bench.bench import leaderboard, store
+
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise _BadInput(f"{args.dir}: no such folder; give the --out of a softproxy bench run")
+    records, problems = store.read_records(folder)
+    for problem in problems:
+        print(f"left out    {problem}", file=sys.stderr)
+    if not records:
+        raise _BadInput(
+            f"{args.dir} holds no finished run records (runs/*.json); run `softproxy bench "
+            f"--out {args.dir}` first"
+        )
+    md, png = leaderboard.write(records, args.out or folder)
+    print(leaderboard.markdown(records))
+    print(f"leaderboard {md}, plot {png}")
+    return 0
+
+
 def _recording_arguments(parser: argparse.ArgumentParser, what: str) -> None:
     """``--rrd FILE`` and ``--rrd-rate HZ`` of rollout and evaluate."""
     parser.add_argument("--rrd", default=None, metavar="FILE", help=what)
@@ -922,6 +1010,52 @@ def build_parser() -> argparse.ArgumentParser:
     transfer.add_argument("--json", default=None, help="write the episodes' figures here")
     transfer.add_argument("--rrd", default=None, help="Rerun recording of the first episode")
     transfer.set_defaults(func=_cmd_transfer)
+
+    demo = commands.add_parser(
+        "demo",
+        help="the main job: a shipped policy on its calibrated proxy, then transferred to "
+        "the FEM; a table and a Rerun recording of both",
+    )
+    demo.add_argument("--robot", default="Trunk", help="Trunk (default) or Multigait")
+    demo.add_argument(
+        "--out", default="out/demo", help="folder of the recording ROBOT.rrd (default out/demo)"
+    )
+    demo.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=None,
+        help="at most this many env steps per episode (default: the Trunk's full episode, "
+        "20; the Multigait's gait cycle, 7 of its 12, to keep it near 3 min)",
+    )
+    demo.add_argument("--seed", type=int, default=10_000, help="reset seed (the goal)")
+    demo.set_defaults(func=_cmd_demo)
+
+    bench = commands.add_parser(
+        "bench",
+        help="run a benchmark suite (train, evaluate on the proxy, transfer to the FEM); "
+        "skips finished runs; writes records and a leaderboard",
+    )
+    bench.add_argument(
+        "--suite", default="smoke", help="smoke (default), paper, or a suite's JSON file"
+    )
+    bench.add_argument("--out", default=None, help="results folder (default out/bench/SUITE)")
+    bench.add_argument(
+        "--workers", type=_positive_int, default=1, help="runs at once (processes; default 1)"
+    )
+    bench.add_argument("--executor", choices=("local", "ray"), default="local")
+    bench.add_argument("--no-progress", action="store_true", help="no progress bars")
+    bench.set_defaults(func=_cmd_bench)
+
+    board = commands.add_parser(
+        "leaderboard", help="markdown tables and a plot of a bench results folder"
+    )
+    board.add_argument("dir", help="the results folder (softproxy bench --out)")
+    board.add_argument(
+        "--out",
+        default=None,
+        help="a folder for leaderboard.md and .png, or FILE.md (the PNG beside it); default DIR",
+    )
+    board.set_defaults(func=_cmd_leaderboard)
     return parser
 
 

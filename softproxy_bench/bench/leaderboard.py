@@ -1,0 +1,168 @@
+"""Leaderboard of a results store: markdown tables and a plot of the transfer episodes.
+
+Per robot, two tables with one row per run, in the same order: the results (proxy and
+FEM success and outcome, their gap, the tracking error), which depend on the code and the
+seeds alone, and the wall times, which depend on the machine too. The plot has a panel
+per robot: the outcome (the Trunk's cube–goal distance, the Multigait's forward distance)
+over the first transfer episode of each run, the FEM solid and the proxy's own episode
+dashed in the same colour.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display is needed or wanted
+import matplotlib.pyplot as plt
+
+from softproxy_bench.bench.suite import AgentSpec
+
+__all__ = ["markdown", "plot", "write"]
+
+
+def _order(record: dict[str, Any]) -> tuple:
+    config = record["config"]
+    return (config["robot"], config["variant"]["name"], _agent(config), config["seed"])
+
+
+def _agent(config: dict[str, Any]) -> str:
+    return AgentSpec(**config["agent"]).label
+
+
+def _mm(value: float) -> str:
+    return "–" if not math.isfinite(value) else f"{1000 * value:.2f}"
+
+
+def _rate(value: float, applies: bool) -> str:
+    return f"{100 * value:.0f} %" if applies else "–"
+
+
+def _robots(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    grouped: dict[str, list[dict[str, Any]]] = {}
+    for record in sorted(records, key=_order):
+        grouped.setdefault(record["config"]["robot"], []).append(record)
+    return grouped
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return lines + ["| " + " | ".join(row) + " |" for row in rows]
+
+
+def _results(records: list[dict[str, Any]]) -> list[str]:
+    metrics = records[0]["metrics"]
+    key, success = metrics["outcome_key"], metrics["has_success"]
+    header = ["variant", "agent", "seed", "proxy success", f"proxy {key} (mm)"]
+    header += ["FEM success", f"FEM {key} (mm)", f"proxy {key}, same goals (mm)"]
+    header += ["gap (% of length)", "tracking error (mm)"]
+    header += ["FEM diverged"]
+    rows = []
+    for record in records:
+        config, proxy, fem = record["config"], record["metrics"]["proxy"], record["metrics"]["fem"]
+        rows.append(
+            [
+                config["variant"]["name"],
+                _agent(config),
+                str(config["seed"]),
+                _rate(proxy["success_rate"], success),
+                _mm(proxy["outcome_mean"]),
+                _rate(fem["success_rate"], success),
+                _mm(fem["outcome_mean"]),
+                _mm(fem["proxy_outcome_mean"]),
+                f"{100 * fem['gap']:.1f} %",
+                _mm(fem["tracking_error"]),
+                f"{fem['diverged']} of {fem['episodes']}",
+            ]
+        )
+    return _table(header, rows)
+
+
+def _walls(records: list[dict[str, Any]]) -> list[str]:
+    header = ["variant", "agent", "seed", "train (s)", "proxy evaluation (s)"]
+    header += ["FEM transfer (s)", "FEM RTF", "run (s)"]
+    rows = []
+    for record in records:
+        config, walls, fem = record["config"], record["stage_wall_s"], record["metrics"]["fem"]
+        rtf = fem["sim_time_s"] / fem["wall_s"] if fem["wall_s"] > 0 else float("nan")
+        rows.append(
+            [
+                config["variant"]["name"],
+                _agent(config),
+                str(config["seed"]),
+                f"{walls['train']:.0f}" if "train" in walls else "–",
+                f"{walls['proxy']:.1f}",
+                f"{walls['transfer']:.1f}",
+                f"{rtf:.3f}",
+                f"{record['wall_time_s']:.1f}",
+            ]
+        )
+    return _table(header, rows)
+
+
+def _budget(records: list[dict[str, Any]]) -> str:
+    budget = records[0]["config"]["budget"]
+    steps = budget["transfer_steps"]
+    horizon = "full episodes" if steps is None else f"{steps} env steps each"
+    return (
+        f"Proxy: {budget['eval_episodes']} goals from seed {budget['eval_seed']} (mean "
+        f"final outcome). FEM: {budget['transfer_episodes']} closed-loop transfer episode(s) "
+        f"on the first of them, {horizon}, beside the proxy's own episodes on the same goals "
+        "and horizon; the gap is |FEM − proxy| between those, over the robot's length."
+    )
+
+
+def markdown(records: list[dict[str, Any]]) -> str:
+    """The leaderboard's markdown: per robot its results table, then its wall times."""
+    lines: list[str] = []
+    for robot, group in _robots(records).items():
+        lines += [f"## {robot}", "", _budget(group), "", *_results(group), ""]
+        lines += [f"Wall times ({_machine(group)}):", "", *_walls(group), ""]
+    return "\n".join(lines)
+
+
+def _machine(records: list[dict[str, Any]]) -> str:
+    machine = records[0]["machine"]
+    return f"{machine['platform']}, {machine['cpu_count']} CPUs, commit {records[0]['commit'][:10]}"
+
+
+def plot(records: list[dict[str, Any]], path: str | Path) -> Path:
+    """The PNG of the outcome over each run's first transfer episode (module docstring)."""
+    robots = _robots(records)
+    fig, axes = plt.subplots(1, len(robots), figsize=(6.5 * len(robots), 4.2), squeeze=False)
+    for ax, (robot, group) in zip(axes[0], robots.items(), strict=True):
+        key = group[0]["metrics"]["outcome_key"]
+        for k, record in enumerate(group):
+            if not record["series"]:
+                continue
+            episode, colour = record["series"][0], f"C{k % 10}"
+            label = f"{record['config']['variant']['name']}, {_agent(record['config'])}"
+            for role, style in (("fem", "-"), ("proxy", "--")):
+                series = episode[role]
+                values = [1000 * v for v in series[key]]
+                ax.plot(series["sim_time"], values, style, color=colour, label=f"{label} ({role})")
+        ax.set_title(f"{robot}: transfer episode (FEM solid, proxy dashed)")
+        ax.set_xlabel("sim time (s)")
+        ax.set_ylabel(f"{key} (mm)")
+        ax.ticklabel_format(axis="y", useOffset=False)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="x-small")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write(records: list[dict[str, Any]], out: str | Path) -> tuple[Path, Path]:
+    """Write ``leaderboard.md`` and ``leaderboard.png`` into the folder ``out``, or, for
+    ``out`` ending in ``.md``, that file and the PNG of its name beside it."""
+    out = Path(out)
+    md = out if out.suffix == ".md" else out / "leaderboard.md"
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(markdown(records) + "\n")
+    return md, plot(records, md.with_suffix(".png"))

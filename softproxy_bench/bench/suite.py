@@ -1,0 +1,247 @@
+"""Benchmark suites as data: robots × proxy variants × agents × seeds, and their budgets.
+
+A :class:`Suite` expands into :class:`RunConfig` s, one per (robot, variant, agent, seed).
+Each run goes through the stages [train] → evaluate on the proxy → transfer to the FEM →
+evaluate on the FEM (:mod:`softproxy_bench.bench.run`). Suites round-trip through plain
+dicts (JSON), so a record carries the exact configuration it ran and a suite can be given
+as a file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "CALIBRATED_MUJOCO",
+    "CALIBRATED_PYBULLET",
+    "NOMINAL_MUJOCO",
+    "SUITES",
+    "AgentSpec",
+    "Budget",
+    "ProxyVariant",
+    "RunConfig",
+    "Suite",
+    "degraded",
+]
+
+
+@dataclass(frozen=True)
+class ProxyVariant:
+    """A proxy a policy is trained on, scored on and transferred from.
+
+    Attributes:
+        name: the variant's label in tables and run IDs.
+        backend: the proxy backend (``mujoco``, ``pybullet``).
+        params: None: the task's calibrated record for the backend; ``"nominal"``: the
+            design's own values.
+        noise: ``param_noise`` level: each parameter × (1 + noise·U(−1, 1)), in [0, 1).
+        noise_seed: the seed of that draw (required when ``noise`` > 0).
+    """
+
+    name: str
+    backend: str = "mujoco"
+    params: str | None = None
+    noise: float = 0.0
+    noise_seed: int | None = None
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The proxy's ``gym.make`` keywords (also the transfer env's, which share them)."""
+        kwargs: dict[str, Any] = {"backend": self.backend}
+        if self.params is not None:
+            kwargs["params"] = self.params
+        if self.noise:
+            kwargs |= {"param_noise": self.noise, "noise_seed": self.noise_seed}
+        return kwargs
+
+
+CALIBRATED_MUJOCO = ProxyVariant("calibrated-mujoco")
+CALIBRATED_PYBULLET = ProxyVariant("calibrated-pybullet", backend="pybullet")
+NOMINAL_MUJOCO = ProxyVariant("nominal-mujoco", params="nominal")
+
+
+def degraded(levels: tuple[float, ...], seeds: tuple[int, ...]) -> tuple[ProxyVariant, ...]:
+    """Noise-degraded copies of the calibrated MuJoCo proxy, one per (level, seed)."""
+    return tuple(
+        ProxyVariant(f"noise{level:.0%}-s{seed}", noise=level, noise_seed=seed)
+        for level in levels
+        for seed in seeds
+    )
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Who acts: an installed agent (``sb3-ppo``, ``rsl-ppo``, ``scripted``, ``random``).
+
+    Attributes:
+        name: the agent's entry-point name.
+        timesteps: for a learner, None plays the policy it ships for the robot's proxy;
+            a budget (env steps) trains one on the run's proxy variant first.
+    """
+
+    name: str
+    timesteps: int | None = None
+
+    @property
+    def label(self) -> str:
+        """``sb3-ppo (shipped)``, ``sb3-ppo (20000 steps)``, ``scripted``."""
+        if self.timesteps is not None:
+            return f"{self.name} ({self.timesteps} steps)"
+        return f"{self.name} (shipped)" if self.name not in _BASELINES else self.name
+
+    @property
+    def slug(self) -> str:
+        if self.timesteps is not None:
+            return f"{self.name}-t{self.timesteps}"
+        return f"{self.name}-shipped" if self.name not in _BASELINES else self.name
+
+
+#: Agents that neither ship nor train a policy.
+_BASELINES = frozenset({"scripted", "random"})
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much each stage of a run does.
+
+    Attributes:
+        eval_episodes: proxy evaluation episodes, seeds ``eval_seed`` on.
+        eval_seed: the first episode seed (10 000 on: the leaderboards' held-out goals),
+            the same for every run so that rows compare on the same goals.
+        transfer_episodes: FEM transfer episodes, the first of those seeds.
+        transfer_steps: env steps of a transfer episode (and of the proxy's own episode
+            it is compared with); None: the task's full episode.
+        dt: time step of every model, s.
+        fem_options: keywords of the FEM backend (a mesh ``resolution``).
+        n_envs: parallel envs of a training run.
+    """
+
+    eval_episodes: int = 10
+    eval_seed: int = 10_000
+    transfer_episodes: int = 1
+    transfer_steps: int | None = None
+    dt: float = 0.01
+    fem_options: dict[str, Any] = field(default_factory=dict)
+    n_envs: int = 1
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One run of a suite: a robot, a proxy variant, an agent and a seed (training and
+    the policy's own randomness), under the suite's budget."""
+
+    suite: str
+    robot: str
+    variant: ProxyVariant
+    agent: AgentSpec
+    seed: int
+    budget: Budget
+
+    @property
+    def run_id(self) -> str:
+        """A file-safe unique name, e.g. ``Trunk-calibrated-mujoco-sb3-ppo-shipped-s0``."""
+        raw = f"{self.robot}-{self.variant.name}-{self.agent.slug}-s{self.seed}"
+        return re.sub(r"[^A-Za-z0-9._-]+", "_", raw)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
+        return cls(
+            suite=data["suite"],
+            robot=data["robot"],
+            variant=ProxyVariant(**data["variant"]),
+            agent=AgentSpec(**data["agent"]),
+            seed=data["seed"],
+            budget=Budget(**data["budget"]),
+        )
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Robots × variants × agents × seeds under one budget, or a robot's own one in
+    ``robot_budgets`` (a FEM episode of the Multigait costs ten of the Trunk's)."""
+
+    name: str
+    robots: tuple[str, ...]
+    variants: tuple[ProxyVariant, ...]
+    agents: tuple[AgentSpec, ...]
+    seeds: tuple[int, ...] = (0,)
+    budget: Budget = field(default_factory=Budget)
+    robot_budgets: dict[str, Budget] = field(default_factory=dict)
+
+    def runs(self) -> list[RunConfig]:
+        """Every run, robots outermost, seeds innermost; run IDs are unique."""
+        runs = [
+            RunConfig(
+                self.name, robot, variant, agent, seed, self.robot_budgets.get(robot, self.budget)
+            )
+            for robot in self.robots
+            for variant in self.variants
+            for agent in self.agents
+            for seed in self.seeds
+        ]
+        ids = [run.run_id for run in runs]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"suite {self.name!r} names two runs alike: {sorted(ids)}")
+        return runs
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Suite:
+        """A suite from its dict form (a JSON file); unknown or missing keys raise."""
+        return cls(
+            name=data["name"],
+            robots=tuple(data["robots"]),
+            variants=tuple(ProxyVariant(**v) for v in data["variants"]),
+            agents=tuple(AgentSpec(**a) for a in data["agents"]),
+            seeds=tuple(data.get("seeds", (0,))),
+            budget=Budget(**data.get("budget", {})),
+            robot_budgets={k: Budget(**v) for k, v in data.get("robot_budgets", {}).items()},
+        )
+
+
+#: About a minute on 2 cores: the Trunk's shipped policy and scripted push on the
+#: calibrated MuJoCo proxy and a 10 % noise-degraded copy, scored on two goals, then one
+#: transfer episode of 10 env steps (3 s) on the FEM each.
+SMOKE = Suite(
+    name="smoke",
+    robots=("Trunk",),
+    variants=(CALIBRATED_MUJOCO, *degraded((0.1,), (0,))),
+    agents=(AgentSpec("sb3-ppo"), AgentSpec("scripted")),
+    budget=Budget(eval_episodes=2, transfer_episodes=1, transfer_steps=10),
+)
+
+#: The paper's comparison, one night on 2 cores: both robots; the calibrated proxies on
+#: both backends, the design's own values and six noise-degraded copies; the shipped
+#: policies, the scripted baselines, random actions and PPO trained on each proxy with
+#: 100 000 env steps (the Trunk's shipped recipe); 50 proxy goals; 5 full FEM transfer
+#: episodes of the Trunk, 1 of the Multigait (its start is deterministic). 72 runs; at
+#: the stage costs measured on 2 shared cores (a full FEM transfer episode ~25 s for the
+#: Trunk, ~4 min for the Multigait; 100 000 training steps ~6 min) about 5–6 h with one
+#: worker.
+PAPER = Suite(
+    name="paper",
+    robots=("Trunk", "Multigait"),
+    variants=(
+        CALIBRATED_MUJOCO,
+        CALIBRATED_PYBULLET,
+        NOMINAL_MUJOCO,
+        *degraded((0.05, 0.1, 0.2), (0, 1)),
+    ),
+    agents=(
+        AgentSpec("sb3-ppo"),
+        AgentSpec("scripted"),
+        AgentSpec("random"),
+        AgentSpec("sb3-ppo", timesteps=100_000),
+    ),
+    budget=Budget(eval_episodes=50, transfer_episodes=5, n_envs=2),
+    robot_budgets={"Multigait": Budget(eval_episodes=50, transfer_episodes=1, n_envs=2)},
+)
+
+SUITES: dict[str, Suite] = {suite.name: suite for suite in (SMOKE, PAPER)}

@@ -1,0 +1,215 @@
+"""The benchmark runner: suites as data, records, resuming after a kill, corrupt records,
+the leaderboard and the executors. One tiny suite (the Trunk, 1 proxy goal, 1 FEM env
+step) built from the same dataclasses as the shipped suites."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.util
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from softproxy_bench import cli
+from softproxy_bench.bench import SUITES, AgentSpec, Budget, Suite, store
+from softproxy_bench.bench.executor import plan
+from softproxy_bench.bench.suite import CALIBRATED_MUJOCO, degraded
+
+TINY = Suite(
+    name="tiny",
+    robots=("Trunk",),
+    variants=(CALIBRATED_MUJOCO, *degraded((0.1,), (3,))),
+    agents=(AgentSpec("sb3-ppo"), AgentSpec("random")),
+    seeds=(0,),
+    budget=Budget(eval_episodes=1, transfer_episodes=1, transfer_steps=1),
+)
+
+
+def results_tables(markdown: str) -> list[str]:
+    """The results tables of a leaderboard (the wall-time tables differ run to run)."""
+    header = r"^\| variant \| agent \| seed \| proxy success"
+    return re.findall(header + r".*?(?=\n\n|\Z)", markdown, re.S | re.M)
+
+
+def digests(folder: Path) -> dict[str, tuple[int, str]]:
+    """(mtime in ns, SHA-256) of every record under ``folder/runs``."""
+    return {
+        path.name: (path.stat().st_mtime_ns, hashlib.sha256(path.read_bytes()).hexdigest())
+        for path in sorted((folder / "runs").glob("*.json"))
+    }
+
+
+@pytest.fixture(scope="module")
+def suite_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("suite") / "tiny.json"
+    path.write_text(json.dumps(TINY.as_dict()))
+    return path
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, suite_file) -> Path:
+    """The tiny suite run uninterrupted through the command line."""
+    out = tmp_path_factory.mktemp("uninterrupted")
+    argv = ["bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
+    assert cli.main(argv) == 0
+    return out
+
+
+def bench_command(suite_file: Path, out: Path) -> list[str]:
+    """``softproxy bench`` on the suite file, as a command line of its own process."""
+    cli_module = [sys.executable, "-m", "softproxy_bench.cli"]
+    return [*cli_module, "bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
+
+
+def test_the_suite_runs_end_to_end_into_a_table_and_a_plot(finished):
+    assert sorted(p.stem for p in (finished / "runs").glob("*.json")) == sorted(
+        run.run_id for run in TINY.runs()
+    )
+    markdown = (finished / "leaderboard.md").read_text()
+    (table,) = results_tables(markdown)
+    rows = table.splitlines()[2:]
+    assert len(rows) == len(TINY.runs())
+    assert any(row.startswith("| noise10%-s3 | random | 0 |") for row in rows)
+    assert "Wall times" in markdown
+    png = (finished / "leaderboard.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+
+def test_records_carry_config_seeds_versions_commit_machine_and_series(finished):
+    for config in TINY.runs():
+        record = json.loads(store.record_path(finished, config.run_id).read_text())
+        assert record["config"] == config.as_dict()
+        assert record["seeds"]["run"] == config.seed
+        assert record["seeds"]["noise"] == config.variant.noise_seed
+        assert record["seeds"]["transfer_episodes"] == [10_000]
+        assert {"numpy", "mujoco", "pybullet", "gymnasium"} <= set(record["versions"])
+        assert record["commit"] == "unknown" or re.fullmatch(r"[0-9a-f]{40}", record["commit"])
+        assert record["machine"]["cpu_count"] == os.cpu_count()
+        assert record["wall_time_s"] > record["stage_wall_s"]["transfer"] > 0
+        (episode,) = record["series"]
+        for role in ("proxy", "fem"):  # the reset and the one env step
+            assert len(episode[role]["sim_time"]) == len(episode[role]["distance"]) == 2
+        assert len(episode["fem"]["tracking_error"]) == 2
+        fem = record["metrics"]["fem"]
+        assert fem["episodes"] == 1 and 0 <= fem["gap"] < 1
+
+
+def test_a_killed_runner_keeps_finished_runs_and_resumes_to_the_same_table(
+    tmp_path, suite_file, finished
+):
+    out = tmp_path / "killed"
+    runner = subprocess.Popen(bench_command(suite_file, out), stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while not list((out / "runs").glob("*.json")):
+        assert runner.poll() is None, "the runner ended before its first record"
+        assert time.monotonic() < deadline, "no record within 300 s"
+        time.sleep(0.05)
+    runner.send_signal(signal.SIGKILL)
+    runner.wait()
+    kept = digests(out)
+    assert 1 <= len(kept) < len(TINY.runs())  # killed mid-suite
+
+    done = subprocess.run(bench_command(suite_file, out), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert f"{len(kept)} of {len(TINY.runs())} runs already finished" in done.stderr
+    after = digests(out)
+    assert {name: after[name] for name in kept} == kept  # untouched: same mtime and bytes
+    assert len(after) == len(TINY.runs())
+    expected = results_tables((finished / "leaderboard.md").read_text())
+    assert results_tables((out / "leaderboard.md").read_text()) == expected
+
+
+def test_a_corrupt_record_is_reported_by_name_and_redone(tmp_path, suite_file, finished, capsys):
+    out = tmp_path / "corrupt"
+    shutil.copytree(finished, out)
+    victim = store.record_path(out, TINY.runs()[1].run_id)
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    stray = victim.parent / f".{victim.stem}.x1y2.partial"
+    stray.write_text('{"format": 1, "run_')
+    others = {k: v for k, v in digests(out).items() if k != victim.name}
+
+    argv = ["leaderboard", str(out), "--out", str(tmp_path / "board.md")]
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"{victim}: is no valid JSON" in err and f"{stray}: is a partial record" in err
+
+    argv = ["bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    assert f"redoing: {victim}: is no valid JSON" in captured.err
+    assert f"redoing: {stray}: is a partial record" in captured.err
+    assert f"1 runs done, {len(TINY.runs()) - 1} already finished" in captured.out
+    assert not stray.exists()
+    assert isinstance(store.read_record(victim), dict)
+    assert {k: v for k, v in digests(out).items() if k != victim.name} == others
+    expected = results_tables((finished / "leaderboard.md").read_text())
+    assert results_tables((out / "leaderboard.md").read_text()) == expected
+
+
+def test_a_record_of_another_configuration_is_redone(tmp_path, finished, capsys):
+    out = tmp_path / "stale"
+    shutil.copytree(finished, out)
+    path = store.record_path(out, TINY.runs()[0].run_id)
+    record = json.loads(path.read_text())
+    record["config"]["budget"]["eval_episodes"] = 7
+    path.write_text(json.dumps(record))
+    _, todo, problems = plan(TINY, out)
+    assert [c.run_id for c in todo] == [TINY.runs()[0].run_id]
+    assert [str(p) for p in problems] == [f"{path}: was run with another configuration"]
+
+
+def test_the_leaderboard_command_writes_into_a_folder_and_refuses_an_empty_one(
+    tmp_path, finished, capsys
+):
+    assert cli.main(["leaderboard", str(finished), "--out", str(tmp_path / "board")]) == 0
+    printed = capsys.readouterr().out
+    assert results_tables(printed) == results_tables((finished / "leaderboard.md").read_text())
+    assert (tmp_path / "board" / "leaderboard.md").is_file()
+    assert (tmp_path / "board" / "leaderboard.png").is_file()
+    assert cli.main(["leaderboard", str(tmp_path / "board")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "holds no finished run records" in err
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
+def test_the_ray_executor_names_its_missing_package(tmp_path, capsys):
+    assert cli.main(["bench", "--executor", "ray", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "needs the ray package" in err and "pip install" in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_suites_are_data_that_round_trip_and_name_their_runs_uniquely(tmp_path, capsys):
+    for suite in (*SUITES.values(), TINY):
+        assert Suite.from_dict(json.loads(json.dumps(suite.as_dict()))) == suite
+        ids = [run.run_id for run in suite.runs()]
+        assert len(set(ids)) == len(ids)
+    smoke = SUITES["smoke"]
+    assert smoke.robots == ("Trunk",) and len(smoke.variants) == 2
+    assert smoke.budget.eval_episodes == 2 and smoke.budget.transfer_episodes == 1
+    variants = {v.name: v for v in SUITES["paper"].variants}
+    assert variants["nominal-mujoco"].env_kwargs() == {"backend": "mujoco", "params": "nominal"}
+    assert variants["noise10%-s1"].env_kwargs() == {
+        "backend": "mujoco",
+        "param_noise": 0.1,
+        "noise_seed": 1,
+    }
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"name": "x"}')
+    assert cli.main(["bench", "--suite", str(bad), "--out", str(tmp_path)]) == 2
+    assert "is no suite file" in capsys.readouterr().err
+    snake = dataclasses.replace(TINY, robots=("Snake",))
+    bad.write_text(json.dumps(snake.as_dict()))
+    assert cli.main(["bench", "--suite", str(bad), "--out", str(tmp_path)]) == 2
+    assert "unknown robot 'Snake'" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
