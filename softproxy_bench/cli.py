@@ -12,6 +12,7 @@ import time
 import typing
 import zipfile
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -556,15 +557,24 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _transfer_logger(recorder):
-    """An ``on_step`` that records a transfer env: the proxy under ``proxy/``, the FEM
-    under ``fem/`` (surfaces, skeletons, cube, goal), the tracking error, the QP's time
-    and status and the FEM's actuation as scalars, on the FEM's sim time."""
+def _transfer_logger(recorder, rate: float | None) -> tuple[Any, ExitStack]:
+    """An ``on_step`` that records a transfer env from its reset on: the proxy under
+    ``proxy/`` and the FEM under ``fem/`` (surfaces, skeletons, cube) at every physics step
+    or ``rate`` frames per simulated second (:meth:`Recorder.follow`), the goal, and per env
+    step the tracking error, the QP's time and status and the FEM's actuation as scalars;
+    and the stack whose closing ends the recording."""
+    stack = ExitStack()
+    following = False
 
     def log(env: gym.Env, info: dict) -> None:
+        nonlocal following
         unwrapped = env.unwrapped
         goal = unwrapped.fem.task.goal_position()
         fem, proxy = unwrapped.fem.simulation, unwrapped.proxy.simulation
+        if not following:  # the reset: both models are followed from here on
+            following = True
+            stack.enter_context(recorder.follow(proxy, "proxy", rate))
+            stack.enter_context(recorder.follow(fem, "fem", rate))
         scalars = {"tracking_error": info.get("tracking_error", 0.0)}
         if "qp_status" in info:
             scalars["qp_time"] = unwrapped.qp_time
@@ -574,7 +584,7 @@ def _transfer_logger(recorder):
         recorder.log(proxy, "proxy", goal, time=fem.time)
         recorder.log(fem, "fem", goal, scalars, time=fem.time)
 
-    return log
+    return log, stack
 
 
 def _transfer_policy_source(policy: str, proxy_id: str) -> tuple[Any, str, str | None]:
@@ -618,23 +628,26 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     key, length = task_cls.outcome_key, task_cls.characteristic_length
     kp = task_cls.transfer_gain if args.kp is None else args.kp
     realign = task_cls.transfer_realign_every if args.realign_every is None else args.realign_every
-    recorder = None
+    recorder = logger = None
+    recording = ExitStack()
     if args.rrd:
         from softproxy_bench.viz import Recorder
 
         recorder = Recorder(args.rrd)
+        logger, recording = _transfer_logger(recorder, args.rrd_rate)
     rows = []
     for seed in tqdm(range(args.seed, args.seed + args.episodes), desc=args.env_id, unit="episode"):
         own = transfer.proxy_episode(proxy_id, policy, seed)
         own.pop("actions")
-        fem = transfer.closed_loop_episode(
-            args.env_id,
-            policy,
-            seed,
-            on_step=_transfer_logger(recorder) if recorder and not rows else None,
-            kp=kp,
-            realign_every=realign,
-        )
+        with recording:  # the first episode only
+            fem = transfer.closed_loop_episode(
+                args.env_id,
+                policy,
+                seed,
+                on_step=logger if not rows else None,
+                kp=kp,
+                realign_every=realign,
+            )
         rows.append({"seed": seed, "proxy": own, "fem": fem})
     print(f"\n{name} on {args.env_id} (Kp {kp}, realignment every {realign} env steps)\n")
     print(
@@ -851,7 +864,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
 
 
 def _recording_arguments(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--rrd FILE`` and ``--rrd-rate HZ`` of rollout and evaluate."""
+    """``--rrd FILE`` and ``--rrd-rate HZ`` of rollout, evaluate and transfer."""
     parser.add_argument("--rrd", default=None, metavar="FILE", help=what)
     parser.add_argument(
         "--rrd-rate",
@@ -1008,7 +1021,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--realign-every", type=_positive_int, default=None, help="env steps (default: the task's)"
     )
     transfer.add_argument("--json", default=None, help="write the episodes' figures here")
-    transfer.add_argument("--rrd", default=None, help="Rerun recording of the first episode")
+    _recording_arguments(transfer, "write a Rerun recording of the first episode to this file")
     transfer.set_defaults(func=_cmd_transfer)
 
     demo = commands.add_parser(

@@ -348,18 +348,22 @@ def test_the_transfer_logger_records_proxy_and_fem_side_by_side(tmp_path):
         unwrapped=types.SimpleNamespace(proxy=proxy.unwrapped, fem=fem.unwrapped, qp_time=0.01)
     )
     recorder = Recorder(tmp_path / "transfer.rrd")
-    log = cli._transfer_logger(recorder)
+    log, recording = cli._transfer_logger(recorder, None)
     info = {"tracking_error": 0.002, "qp_status": "optimal", "actuation": [0.1, 0.2]}
-    for _ in range(2):
-        for env in (proxy, fem):
-            env.step(np.zeros(env.action_space.shape, dtype=np.float32))
-        log(transfer_env, info)
+    with recording:
+        log(transfer_env, {})  # the reset's call
+        for _ in range(2):
+            for env in (proxy, fem):
+                env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+            log(transfer_env, info)
     recorder.close()
     found = chunks(tmp_path / "transfer.rrd")
     for prefix in ("proxy", "fem"):
         surface = found[f"/{prefix}/surface"]
         assert len(values(surface, "Mesh3D:triangle_indices", static=True)) == 1
-        np.testing.assert_allclose(times(surface, "Mesh3D:vertex_positions"), [0.3, 0.6])
+        # Every physics step (dt 0.01 s) of the two 0.3 s env steps, from the reset on.
+        at = times(surface, "Mesh3D:vertex_positions")
+        np.testing.assert_allclose(at, np.arange(61) * 0.01, atol=1e-9)
     assert "/fem/scalars/tracking_error" in found and "/fem/scalars/actuation_1" in found
     assert "/floor" in found and "/" in found
     names = [n[0] for n in blueprint_rows(tmp_path / "transfer.rrd")["ViewBlueprint:display_name"]]
