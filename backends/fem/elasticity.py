@@ -317,7 +317,9 @@ class StiffnessAssembler:
     assembled once; the first two come from one outer product O = V G ⊗ G summed by one
     ``np.bincount`` into the pattern: the λ term is that sum, the μ term the same sum with
     the two component indices of each 3×3 node block swapped — one gather over the
-    pattern's slots, cheaper than transposing the (T, 4, 3, 4, 3) array.
+    pattern's slots, cheaper than transposing the (T, 4, 3, 4, 3) array. The pattern, the
+    split and the swap take any number of nodes per element: 10-node tets fill them with
+    :class:`~.quadratic.QuadraticStiffnessAssembler`.
 
     Args:
         elasticity: the element model.
@@ -328,8 +330,9 @@ class StiffnessAssembler:
         self._elasticity = elasticity
         tets = elasticity.mesh.tets
         free = np.asarray(free, dtype=bool)
-        node_dofs = 3 * tets[:, :, None] + np.arange(3)  # (T, 4, 3)
-        shape = (len(tets), 4, 3, 4, 3)
+        node_dofs = 3 * tets[:, :, None] + np.arange(3)  # (T, n, 3), n nodes per element
+        n = tets.shape[1]
+        shape = (len(tets), n, 3, n, 3)
         rows = np.broadcast_to(node_dofs[:, :, :, None, None], shape).ravel()
         cols = np.broadcast_to(node_dofs[:, None, None, :, :], shape).ravel()
         n_element_entries = rows.size

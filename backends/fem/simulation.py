@@ -26,6 +26,11 @@ A step is two halves so that constraints (contact, cables) can be added between 
 compliance H A⁻¹ Hᵀ), :meth:`FEMSimulation.finish_step` applies generalized impulses and
 commits the state. :meth:`FEMSimulation.step` is both with no impulse.
 
+The element follows the mesh: linear tets for a :class:`~.mesh.TetMesh`, quadratic
+(10-node) ones for a :class:`~.quadratic_mesh.QuadraticTetMesh` (:mod:`.quadratic`: one
+rotation per Gauss point, HRZ-lumped mass), whose rotations then stand for its Gauss
+points' in the drift criterion.
+
 Units: m, s, kg, N, Pa. Arrays are node-major: (N, 3), flattened as DOF 3·node + axis.
 """
 
@@ -43,6 +48,8 @@ from softproxy_bench.design import Material
 from .elasticity import Corotational, ElasticState, StiffnessAssembler
 from .linsolve import LinearSolver, make_solver
 from .mesh import TetMesh
+from .quadratic import QuadraticCorotational, QuadraticStiffnessAssembler
+from .quadratic_mesh import QuadraticTetMesh
 
 __all__ = ["FEMSimulation", "SimulationDiverged", "StepSystem"]
 
@@ -144,7 +151,8 @@ class FEMSimulation:
     """A corotational FEM body under gravity, with fixed (optionally driven) nodes.
 
     Args:
-        mesh: the rest mesh.
+        mesh: the rest mesh: linear tets (:class:`TetMesh`) or quadratic ones
+            (:class:`QuadraticTetMesh`, its N counting the mid-edge nodes).
         material: E, ν, ρ: one :class:`Material`, or a sequence indexed by ``labels``.
         fixed: which nodes are fixed: an (N,) bool mask or node indices; None for none
             (then only dynamics is possible, not :meth:`solve_static`).
@@ -156,7 +164,8 @@ class FEMSimulation:
         max_strain: a corotated strain (Frobenius norm) above this means the simulation
             exploded: :class:`SimulationDiverged` is raised.
         labels: (T,) index of each tet's material in a sequence ``material``.
-        volume_groups: (G, k) tets sharing one volumetric strain (:class:`Corotational`).
+        volume_groups: (G, k) tets sharing one volumetric strain (:class:`Corotational`;
+            linear tets only).
         max_rotation_drift: rad; :meth:`prepare_step` reuses the last factorization of A,
             and :meth:`linearize_step` the last A, while every element's rotation is
             within this angle of the one A was built with (0: rebuild and refactor every
@@ -165,7 +174,7 @@ class FEMSimulation:
 
     def __init__(
         self,
-        mesh: TetMesh,
+        mesh: TetMesh | QuadraticTetMesh,
         material: Material | Sequence[Material],
         fixed: np.ndarray | None = None,
         gravity: tuple[float, float, float] = (0.0, 0.0, -9.81),
@@ -188,7 +197,15 @@ class FEMSimulation:
         self.rayleigh = (float(rayleigh[0]), float(rayleigh[1]))
         self.gravity = np.array(gravity, dtype=float).reshape(3)
         self.max_strain = float(max_strain)
-        self.elasticity = Corotational(mesh, material, labels, volume_groups)
+        self.elasticity: Corotational | QuadraticCorotational
+        if isinstance(mesh, QuadraticTetMesh):
+            if volume_groups is not None:
+                raise ValueError("volume_groups need linear tets (a TetMesh)")
+            self.elasticity = QuadraticCorotational(mesh, material, labels)
+            assembler = QuadraticStiffnessAssembler
+        else:
+            self.elasticity = Corotational(mesh, material, labels, volume_groups)
+            assembler = StiffnessAssembler
         self.masses = self.elasticity.lumped_masses()
         mask = np.zeros(mesh.n_nodes, dtype=bool)
         if fixed is not None:
@@ -202,7 +219,7 @@ class FEMSimulation:
         self.fixed_nodes = np.flatnonzero(mask)
         free = np.repeat(~mask, 3)
         self.free_dofs = np.flatnonzero(free)
-        self._assembler = StiffnessAssembler(self.elasticity, free)
+        self._assembler = assembler(self.elasticity, free)
         K = self._assembler.K_ff
         self._matrix = sp.csr_array((np.zeros(K.nnz), K.indices, K.indptr), shape=K.shape)
         self._dof_masses = np.repeat(self.masses, 3)
@@ -321,9 +338,11 @@ class FEMSimulation:
     def _check_strain(self, state: ElasticState, when: str) -> None:
         norms = np.sqrt(np.einsum("tij,tij->t", state.strains, state.strains))
         worst = int(np.argmax(norms))
+        # Strains are per tet, or per Gauss point (element-major) on quadratic tets.
+        tet = worst // (len(norms) // self.mesh.n_tets)
         if not np.isfinite(norms[worst]) or norms[worst] > self.max_strain:
             raise SimulationDiverged(
-                f"{when}: strain of tet {worst} is {norms[worst]:.3g} "
+                f"{when}: strain of tet {tet} is {norms[worst]:.3g} "
                 f"(limit max_strain={self.max_strain:g}); the material is too soft or the "
                 f"loads/dt too large for this mesh"
             )
