@@ -376,8 +376,12 @@ class FloorContact:
                 alpha = min(
                     1.0, 0.9 * float(np.min(d[down] / (-h * delta[zdof][down]), initial=np.inf))
                 )
+                # On the rows to round-off: scaled by the constraint's own terms too, since
+                # with every cavity held at rest the errors are ~0 and h·G·dv's round-off
+                # alone failed the test, skipping the line search (full Newton steps on the
+                # smoothed friction then cycled on a sliding body).
                 on_rows = not k or np.abs(h * (G @ dv) - errors).max() <= 1e-9 * max(
-                    np.abs(errors).max(), 1e-15
+                    np.abs(errors).max(), h * float((np.abs(G) @ np.abs(dv)).max()), 1e-15
                 )
                 if on_rows:  # δ stays on the cavity rows and descends E: backtrack on E
                     e0 = energy(dv)
