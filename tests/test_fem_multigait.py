@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
@@ -35,27 +37,41 @@ def test_resting_body_is_carried_by_the_floor_within_the_barrier_gap():
     assert drift < sim.contact.eps_v * sim.time
 
 
-def test_friction_impulses_stay_in_the_coulomb_cone():
-    """During inflation (rear legs, then the centre) every contact impulse satisfies
-    ‖λ_t‖ ≤ μ λ_z of its lagged normal impulse, or, for a node that just touched (none
-    lagged), of this step's own within the lag iteration's tolerance; and λ_z ≥ 0."""
-    task, sim = robot()
-    mu, lag_tol = task.design.friction, sim.contact.lag_tol
-    for action in GAIT[:2]:
-        sim.actuate(task.command(np.asarray(action), "fem"))
-        for _ in range(round(0.6 / DT)):
-            lagged, *_ = sim.contact.warm_state()
-            sim.step(1)
-            solve = sim.last_solve
-            impulses = sim.contact_impulses
-            tangential = np.hypot(impulses[:, 0], impulses[:, 1])
-            normal = impulses[:, 2]
-            assert np.all(normal >= 0)
-            touched = lagged == 0.0
-            own = normal + lag_tol * normal[touched].max(initial=0.0)
-            bound = np.where(touched, own, lagged)
-            assert np.all(tangential <= mu * bound * (1 + 1e-9) + 1e-15)
-            assert solve.iterations <= sim.contact.max_iter
+@pytest.mark.parametrize("ratio", [0.97, 1.03])
+def test_slab_on_an_incline_sticks_below_and_slides_above_the_friction_angle(ratio):
+    """Gravity tilted by θ, tan θ = ``ratio`` μ (μ = 0.7, θ* = 35.0°), the slab set on the
+    floor at rest, 0.4 s: the threshold lies within 3 % of tan θ* = μ (Coulomb).
+
+    Below, static friction holds: the smoothed law leaves a creep at the speed s where
+    f(s) = 2s/ε − s²/ε² = tan θ/μ, s = ε (1 − √(1 − tan θ/μ)) = 0.083 mm/s (ε = 0.1 mm/s),
+    within 5 % (measured +1.1 %). Above, the slab slides as a rigid block with
+    a = g (sin θ − μ cos θ) under implicit Euler and the Rayleigh mass damping α = 0.1 1/s,
+    vₖ = (vₖ₋₁ + h a)/(1 + hα), x = h Σ vₖ (5 % beyond ½ a t² over 20 steps), within 1 %
+    (measured −0.11 %: the friction force within 3e-5 of μ m g cos θ); a μ 1 % higher would slide
+    it 33 % less.
+    """
+    task = WalkForward()
+    mu, gravity = task.design.friction, 9.81
+    theta = np.arctan(ratio * mu)
+    tilted = replace(task.scene, gravity=(gravity * np.sin(theta), 0.0, -gravity * np.cos(theta)))
+    sim = PneumaticRobot(task.design, tilted, dt=DT, resolution=RESOLUTION)
+    start = mass_centre(sim)
+    steps = round(0.4 / DT)
+    sim.step(steps)
+    moved = mass_centre(sim)[0] - start[0]
+    if ratio < 1.0:
+        eps = sim.contact.eps_v
+        speed = (sim.fem.masses @ sim.fem.velocities[:, 0]) / sim.fem.masses.sum()
+        assert speed < eps
+        assert speed == pytest.approx(eps * (1.0 - np.sqrt(1.0 - ratio)), rel=0.05)
+    else:
+        a = gravity * (np.sin(theta) - mu * np.cos(theta))
+        alpha = sim.fem.rayleigh[0]
+        v = x = 0.0
+        for _ in range(steps):
+            v = (v + DT * a) / (1.0 + DT * alpha)
+            x += DT * v
+        assert moved == pytest.approx(x, rel=0.01)
 
 
 def test_without_friction_the_mass_centre_does_not_move_horizontally():
@@ -72,16 +88,26 @@ def test_without_friction_the_mass_centre_does_not_move_horizontally():
 
 
 def test_cavity_volume_tracks_the_command():
-    """Inflating the rear pair to their largest growth, each reaches the commanded volume
-    growth within 5 % of its range, and the cavities held at rest stay within 5 %."""
+    """Inflating the rear pair to their largest growth over 0.6 s (ramped at the rate
+    limit for 0.3 s), the others held at rest. Each step holds V(q) + ∇V(q)·(x − q) =
+    V_rest + ΔV exactly (the pressure its multiplier, linearized at the predicted q = x₀ +
+    h v₀): to round-off, 1e-12 of the span asserted (measured 6e-16). The true volume
+    misses the command by that linearization's remainder, ½ (x − q)ᵀ ∇²V (x − q), second
+    order in the step's velocity change: 0.19 % of the span on the ramp's first step,
+    7.7e-9 at 0.6 s with the body settled, 1e-6 asserted."""
     task, sim = robot()
     sim.actuate(task.command(np.array([-1.0, -1.0, 1.0]), "fem"))
-    sim.step(round(0.6 / DT))
-    growth = sim.volume_growth()
-    commanded = sim.commanded_volumes
     span = np.array([c.volume_max for c in task.design.cavities])
+    for _ in range(round(0.6 / DT)):
+        q = sim.fem.positions + DT * sim.fem.velocities
+        sim.step(1)
+        moved = sim.fem.positions - q
+        linearized = [c.volume(q) + (c.gradient(q) * moved[c.nodes]).sum() for c in sim.cavities]
+        held = np.array(linearized) - sim.rest_volumes
+        assert np.all(np.abs(held - sim.commanded_volumes) <= 1e-12 * span)
+    commanded = sim.commanded_volumes
     np.testing.assert_array_equal(commanded, [0, 0, 0, span[3], span[4]])
-    assert np.all(np.abs(growth - commanded) <= 0.05 * span)
+    assert np.all(np.abs(sim.volume_growth() - commanded) <= 1e-6 * span)
     assert np.all(sim.pressures[3:] > 0)  # the inflated ones push
 
 
@@ -115,8 +141,6 @@ def test_stiff_bottom_layer_turns_inflation_into_a_downward_curl():
     layer as soft as the body the same inflation bends it up instead (the roof then
     stretches less than the floor it balloons). Measured in the body's frame: −23.7 and
     +32.3 1/m; the volume growth within 0.25 % of the command."""
-    from dataclasses import replace
-
     from softproxy_bench.design import Floor, Scene
 
     weightless = Scene(gravity=(0.0, 0.0, 0.0), floor=Floor((0.0, 0.0, -1.0), (0.0, 0.0, 1.0)))

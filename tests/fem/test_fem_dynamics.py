@@ -4,43 +4,109 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from softproxy_bench.backends.fem import FEMSimulation, Material, SimulationDiverged, TetMesh
+from softproxy_bench.backends.fem import (
+    FEMSimulation,
+    Material,
+    QuadraticTetMesh,
+    SimulationDiverged,
+    TetMesh,
+)
 
 MATERIAL = Material(young=1e6, poisson=0.3, density=1000.0)
+LENGTH, SIDE = 0.2, 0.02
+AREA, INERTIA = SIDE**2, SIDE**4 / 12
+# Euler–Bernoulli's first cantilever mode, f₁ = (1.8751²/2π) √(EI/(ρAL⁴)) (Timoshenko,
+# *Vibration Problems in Engineering*; 1.8751 the first root of cos x cosh x = −1): 2.554 Hz.
+EULER_BERNOULLI_F1 = (
+    1.8751**2
+    / (2 * np.pi)
+    * np.sqrt(MATERIAL.young * INERTIA / (MATERIAL.density * AREA * LENGTH**4))
+)
 
 
 @pytest.fixture(scope="module")
 def mesh():
-    return TetMesh.box(size=(0.2, 0.02, 0.02), cells=(20, 2, 2))
+    return TetMesh.box(size=(LENGTH, SIDE, SIDE), cells=(20, 2, 2))
 
 
 def clamped(mesh, **kwargs) -> FEMSimulation:
     return FEMSimulation(mesh, MATERIAL, fixed=mesh.nodes[:, 0] < 1e-9, **kwargs)
 
 
+def tip_nodes(mesh) -> np.ndarray:
+    return mesh.nodes[:, 0] > LENGTH - 1e-9
+
+
+def first_mode(mesh) -> float:
+    """ω₁, rad/s: the lowest root of K φ = ω² M φ on the free DOFs, K the stiffness at rest
+    and M the lumped mass (with h = 1 and no damping the step matrix is A = M + K)."""
+    sim = clamped(mesh, gravity=(0.0, 0.0, 0.0), dt=1.0, rayleigh=(0.0, 0.0))
+    A, _ = sim.linearize_step()
+    M = sp.diags(np.repeat(sim.masses, 3)[sim.free_dofs]).tocsc()
+    (squared,) = spla.eigsh((A - M).tocsc(), k=1, M=M, sigma=0.0, return_eigenvectors=False)
+    return float(np.sqrt(squared))
+
+
+def crossings(times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Times, s, where ``values`` changes sign, linearly interpolated."""
+    k = np.flatnonzero(np.sign(values[1:]) != np.sign(values[:-1]))
+    return times[k] - values[k] * (times[k + 1] - times[k]) / (values[k + 1] - values[k])
+
+
+def backward_euler_period(omega: float, h: float) -> float:
+    """The period, s, at which implicit Euler rings an undamped mode ω (rad/s): its step
+    multiplies the mode by 1/(1 − iωh), turning it by atan(ωh) rather than ωh."""
+    return 2 * np.pi * h / np.arctan(omega * h)
+
+
+@pytest.fixture(scope="module")
+def omega(mesh) -> float:
+    return first_mode(mesh)
+
+
 @pytest.mark.parametrize("drift", [0.0, 0.005, 0.05])
 @pytest.mark.parametrize("rayleigh", [(0.1, 0.1), (0.0, 0.0)])
-def test_energy_never_increases_in_free_vibration(mesh, rayleigh, drift):
+def test_energy_never_increases_in_free_vibration(mesh, omega, rayleigh, drift):
     """Released from rest under gravity, kinetic + elastic + gravity energy only decreases.
 
     Backward Euler dissipates even without Rayleigh damping (its numerical damping), so
     both runs must be monotone — also with the step matrix kept while the elements turn
     by up to ``drift`` rad (at 0.2 rad the undamped run gains 89 % of its swing). Tolerance:
     1e-9 of the energy's swing, for round-off.
+
+    Undamped, the tip swings through its static equilibrium and back (10 crossings in
+    1.5 s) at the first bending mode's period as implicit Euler rings it, within 3 %
+    (measured −1.7 to −1.9 %: the swing, 12 % of the length, stiffens the beam). With
+    (α, β) = (0.1 1/s, 0.1 s) that mode's damping ratio α/(2ω₁) + βω₁/2 is 1.03: it creeps
+    down without overshooting (by more than 1e-6 of the sag; measured: it stays above).
     """
     sim = clamped(mesh, gravity=(0.0, 0.0, -9.81), rayleigh=rayleigh, max_rotation_drift=drift)
-    energies = [sim.total_energy()]
+    tip = tip_nodes(mesh)
+    heights, energies = [sim.positions[tip, 2].mean()], [sim.total_energy()]
     for _ in range(150):
         sim.step()
+        heights.append(sim.positions[tip, 2].mean())
         energies.append(sim.total_energy())
     energies = np.array(energies)
     swing = energies.max() - energies.min()
     assert swing > 0
     assert np.diff(energies).max() <= 1e-9 * swing
-    # It oscillated (the tip came back up at least once) rather than creeping down.
-    tip = mesh.nodes[:, 0] > 0.2 - 1e-9
-    assert sim.positions[tip, 2].mean() < -1e-3
+    rest = clamped(mesh, gravity=(0.0, 0.0, -9.81))
+    rest.solve_static(tol=1e-10)
+    equilibrium = rest.positions[tip, 2].mean()
+    deviation = np.array(heights) - equilibrium
+    times = sim.dt * np.arange(len(deviation))
+    if rayleigh == (0.0, 0.0):
+        zeros = crossings(times, deviation)
+        assert len(zeros) >= 8
+        period = 2 * np.diff(zeros).mean()
+        assert period == pytest.approx(backward_euler_period(omega, sim.dt), rel=0.03)
+    else:
+        alpha, beta = rayleigh
+        assert alpha / (2 * omega) + beta * omega / 2 > 1.0  # overdamped
+        assert deviation.min() > -1e-6 * abs(equilibrium)
 
 
 def test_initial_velocity_decays_without_gravity(mesh):
@@ -86,20 +152,94 @@ def test_static_solution_is_where_the_damped_motion_ends(mesh):
     assert np.abs(dynamic - sim.positions).max() < 1e-3 * sag
 
 
-def test_external_forces_bend_the_beam(mesh):
-    sim = clamped(mesh, gravity=(0.0, 0.0, 0.0))
+def test_external_tip_load_bends_the_beam_as_timoshenko(mesh):
+    """A tip load P = 0.01 N (spread over the tip face's nodes), no gravity.
+
+    A damped run under it (4 s; ζ₁ = α/(2ω₁) + βω₁/2 = 0.15, 0.25 with the scheme's ωh/2)
+    ends at solve_static's answer to 1e-7 of the deflection (measured 9e-10: the slowest
+    mode decays as e^(−0.25 ω₁ t) ≈ 1e-9), where a 0.1 % error in the step's applied
+    forces is 1e-3. That
+    answer against Timoshenko's δ = PL³/(3EI) + PL/(κGA), κ = 5/6 (2.016 mm): P2 on the
+    same cells within 1.5 % below it (measured −1.09 %; on 10, 20, 40 cells along −2.43,
+    −1.09, −0.78 %, approaching the 3-D limit, −0.7 %, from below); linear tets lock, more
+    than 10 times as far below (measured −39.6 %; −15.0 % on twice the cells).
+    """
+    tip = tip_nodes(mesh)
     forces = np.zeros((mesh.n_nodes, 3))
-    tip = mesh.nodes[:, 0] > 0.2 - 1e-9
     forces[tip, 1] = 0.01 / tip.sum()
-    sim.external_forces = forces
-    sim.solve_static()
-    # Tip load P: δ = P L³ / (3 E I); coarse tets are stiff, so only the direction and
-    # order of magnitude are checked here (the cantilever test checks accuracy).
-    expected = 0.01 * 0.2**3 / (3 * MATERIAL.young * 0.02**4 / 12)
-    moved = sim.positions[tip, 1].mean() - mesh.nodes[tip, 1].mean()
-    assert 0.3 * expected < moved < expected
+    static = clamped(mesh, gravity=(0.0, 0.0, 0.0))
+    static.external_forces = forces
+    static.solve_static(tol=1e-10)
+    dynamic = clamped(mesh, gravity=(0.0, 0.0, 0.0), rayleigh=(2.0, 0.01))
+    dynamic.external_forces = forces
+    dynamic.step(400)
+    deflection = np.abs(static.positions - mesh.nodes).max()
+    assert np.abs(dynamic.positions - static.positions).max() < 1e-7 * deflection
+
+    shear_modulus = MATERIAL.young / (2 * (1 + MATERIAL.poisson))
+    expected = 0.01 * LENGTH**3 / (3 * MATERIAL.young * INERTIA) + 0.01 * LENGTH / (
+        5 / 6 * shear_modulus * AREA
+    )
+    quadratic = QuadraticTetMesh(mesh)
+    tip2 = tip_nodes(quadratic)
+    p2 = clamped(quadratic, gravity=(0.0, 0.0, 0.0))
+    p2_forces = np.zeros((quadratic.n_nodes, 3))
+    p2_forces[tip2, 1] = 0.01 / tip2.sum()
+    p2.external_forces = p2_forces
+    p2.solve_static(tol=1e-10)
+    p2_error = (p2.positions[tip2, 1] - quadratic.nodes[tip2, 1]).mean() / expected - 1
+    p1_error = (static.positions[tip, 1] - mesh.nodes[tip, 1]).mean() / expected - 1
+    assert -0.015 < p2_error < 0.0, p2_error
+    assert p1_error < 10 * p2_error, p1_error
     with pytest.raises(ValueError, match="finite"):
-        sim.external_forces = np.full((mesh.n_nodes, 3), np.nan)
+        static.external_forces = np.full((mesh.n_nodes, 3), np.nan)
+
+
+@pytest.mark.parametrize("quadratic", [False, True], ids=["P1", "P2"])
+def test_free_vibration_rings_at_the_first_bending_mode(quadratic):
+    """Bent by a tip load (z, 0.1–0.2 mm: linear) and released without gravity or Rayleigh
+    damping (h = 5 ms, 20 × 2 × 2 cells), the tip crosses zero at the first mode of
+    K φ = ω² M φ as implicit Euler rings it: the step multiplies a mode by 1/(1 − iωh),
+    turning it by atan(ωh) instead of ωh, which lengthens the period by 0.35 % (P1,
+    ωh = 0.102) and 0.21 % (P2, ωh = 0.080) — the measured periods are within 3e-6 of that,
+    asserted to 1e-4 (the 0.1 % swing's nonlinearity and the interpolated crossings are
+    far smaller). The first half-period, which the higher modes (damped away by the
+    scheme within it) still perturb, is left out."""
+    box = TetMesh.box(size=(LENGTH, SIDE, SIDE), cells=(20, 2, 2))
+    beam = QuadraticTetMesh(box) if quadratic else box
+    omega = first_mode(beam)
+    sim = clamped(beam, gravity=(0.0, 0.0, 0.0), dt=0.005, rayleigh=(0.0, 0.0))
+    tip = tip_nodes(beam)
+    forces = np.zeros((beam.n_nodes, 3))
+    forces[tip, 2] = 1e-3 / tip.sum()
+    sim.external_forces = forces
+    sim.solve_static(tol=1e-10)
+    sim.external_forces = np.zeros_like(forces)
+    heights = [sim.positions[tip, 2].mean()]
+    for _ in range(round(3.2 * 2 * np.pi / omega / sim.dt)):
+        sim.step()
+        heights.append(sim.positions[tip, 2].mean())
+    times = sim.dt * np.arange(len(heights))
+    zeros = crossings(times, np.array(heights) - beam.nodes[tip, 2].mean())
+    assert len(zeros) >= 6
+    period = 2 * np.diff(zeros[1:]).mean()
+    assert period == pytest.approx(backward_euler_period(omega, sim.dt), rel=1e-4)
+
+
+def test_first_bending_mode_converges_to_euler_bernoulli():
+    """f₁ of the model's eigenproblem against Euler–Bernoulli's 2.554 Hz: linear tets lock,
+    too high and falling with refinement (measured +27.5 % on 20 × 2 × 2 cells, +7.7 % on
+    40 × 4 × 4); P2 on 20 × 2 × 2 cells within 0.5 % (measured −0.12 %; on 10, 20, 40
+    cells along +0.57, −0.12, −0.29 %: the shear and rotary inertia that EB leaves out
+    lower the 3-D beam's f₁ by a few tenths of a percent at L/a = 10)."""
+    frequencies = {
+        cells: first_mode(TetMesh.box(size=(LENGTH, SIDE, SIDE), cells=cells)) / (2 * np.pi)
+        for cells in [(20, 2, 2), (40, 4, 4)]
+    }
+    assert frequencies[(20, 2, 2)] > frequencies[(40, 4, 4)] > EULER_BERNOULLI_F1
+    box = TetMesh.box(size=(LENGTH, SIDE, SIDE), cells=(20, 2, 2))
+    p2 = first_mode(QuadraticTetMesh(box)) / (2 * np.pi)
+    assert p2 == pytest.approx(EULER_BERNOULLI_F1, rel=5e-3)
 
 
 def test_absurdly_soft_material_raises_diverged_and_keeps_finite_state(mesh):
