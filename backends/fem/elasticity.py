@@ -20,7 +20,7 @@ Nothing here loops over elements or nodes in Python. Units: m, N, Pa, kg.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +30,13 @@ from softproxy_bench.design import Material
 
 from .mesh import TetMesh
 
-__all__ = ["Corotational", "ElasticState", "StiffnessAssembler", "polar_rotations"]
+__all__ = [
+    "Corotational",
+    "ElasticState",
+    "StiffnessAssembler",
+    "polar_rotations",
+    "stress_differential",
+]
 
 # Cofactor C of a row-major flattened 3×3 matrix M: C[k] = M[A1[k]] M[B1[k]] − M[A2[k]] M[B2[k]].
 _A1 = (4, 5, 3, 2, 0, 1, 1, 2, 0)
@@ -221,10 +227,9 @@ class Corotational:
     def force_differential(self, state: ElasticState, dx: np.ndarray) -> np.ndarray:
         """Exact change of the internal forces, df = (∂f/∂x) dx, rotation derivative included.
 
-        With F = R S, the energy is μ‖F − R‖² + λ/2 (tr S − 3)², so
-        dP = 2μ (dF − dR) + λ tr(Rᵀ dF) R + λ (tr S − 3) dR, where dR = R [ω]× and
-        (tr S · I − S) ω = vee(Rᵀ dF − dFᵀ R). This is the consistent tangent that Newton
-        needs for statics (the stiffness K of :class:`StiffnessAssembler` drops dR, which
+        With F = R S, the energy is μ‖F − R‖² + λ/2 (tr S − 3)²; its stress changes by
+        :func:`stress_differential`. This is the consistent tangent that Newton needs for
+        statics (the stiffness K of :class:`StiffnessAssembler` drops dR, which
         is close to K's size in a slender body's bending modes).
 
         Args:
@@ -234,22 +239,8 @@ class Corotational:
         Returns:
             (N, 3) force increment, N.
         """
-        R = state.rotations
-        S = state.strains + np.eye(3)
         dF = self.deformation_gradients(dx)
-        M = np.matmul(np.transpose(R, (0, 2, 1)), dF)
-        skew = M - np.transpose(M, (0, 2, 1))
-        vee = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
-        trace_S = np.einsum("tii->t", S)
-        omega = np.linalg.solve(trace_S[:, None, None] * np.eye(3) - S, vee[:, :, None])[:, :, 0]
-        hat = np.zeros_like(R)
-        hat[:, 0, 1], hat[:, 0, 2], hat[:, 1, 2] = -omega[:, 2], omega[:, 1], -omega[:, 0]
-        hat[:, 1, 0], hat[:, 2, 0], hat[:, 2, 1] = omega[:, 2], -omega[:, 1], omega[:, 0]
-        dR = np.matmul(R, hat)
-        mu, lam = self._mu3, self._lam3
-        volumetric = self._lambda_traces(trace_S - 3.0)
-        dP = 2.0 * mu * (dF - dR) + lam * volumetric[:, None, None] * dR
-        dP += lam * self._lambda_traces(np.einsum("tii->t", M))[:, None, None] * R
+        dP = stress_differential(state, dF, self._mu3, self._lam3, self._lambda_traces)
         dP *= self.volumes[:, None, None]
         element = -np.matmul(self.gradients, np.transpose(dP, (0, 2, 1))).reshape(-1, 3)
         n = self.mesh.n_nodes
@@ -257,6 +248,34 @@ class Corotational:
             [np.bincount(self._scatter, weights=element[:, i], minlength=n) for i in range(3)],
             axis=1,
         )
+
+
+def stress_differential(
+    state: ElasticState,
+    dF: np.ndarray,
+    mu: np.ndarray | float,
+    lam: np.ndarray | float,
+    traces: Callable[[np.ndarray], np.ndarray] = lambda t: t,
+) -> np.ndarray:
+    """(P, 3, 3) change of the corotational first Piola stress P = 2μ(F − R) + λ(tr S − 3)R
+    at each integration point for a change dF (P, 3, 3) of the deformation gradient,
+    Pa: dP = 2μ (dF − dR) + λ tr(Rᵀ dF) R + λ (tr S − 3) dR, with dR = R [ω]× and
+    (tr S · I − S) ω = vee(Rᵀ dF − dFᵀ R). ``traces`` maps the per-point volumetric traces
+    onto the ones the λ term uses (volume groups); μ and λ broadcast per point."""
+    R = state.rotations
+    S = state.strains + np.eye(3)
+    M = np.matmul(np.transpose(R, (0, 2, 1)), dF)
+    skew = M - np.transpose(M, (0, 2, 1))
+    vee = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+    trace_S = np.einsum("tii->t", S)
+    omega = np.linalg.solve(trace_S[:, None, None] * np.eye(3) - S, vee[:, :, None])[:, :, 0]
+    hat = np.zeros_like(R)
+    hat[:, 0, 1], hat[:, 0, 2], hat[:, 1, 2] = -omega[:, 2], omega[:, 1], -omega[:, 0]
+    hat[:, 1, 0], hat[:, 2, 0], hat[:, 2, 1] = omega[:, 2], -omega[:, 1], omega[:, 0]
+    dR = np.matmul(R, hat)
+    dP = 2.0 * mu * (dF - dR) + lam * traces(trace_S - 3.0)[:, None, None] * dR
+    dP += lam * traces(np.einsum("tii->t", M))[:, None, None] * R
+    return dP
 
 
 class _VolumeGroups:

@@ -30,7 +30,13 @@ import scipy.sparse as sp
 
 from softproxy_bench.design import Material
 
-from .elasticity import Corotational, ElasticState, StiffnessAssembler, polar_rotations
+from .elasticity import (
+    Corotational,
+    ElasticState,
+    StiffnessAssembler,
+    polar_rotations,
+    stress_differential,
+)
 from .quadratic_element import GAUSS_POINTS, GAUSS_WEIGHTS, HRZ_FRACTIONS, shape_derivatives
 from .quadratic_mesh import QuadraticTetMesh
 
@@ -137,7 +143,7 @@ class QuadraticCorotational:
     def force_differential(self, state: ElasticState, dx: np.ndarray) -> np.ndarray:
         """Exact change of the internal forces, df = (∂f/∂x) dx, rotation derivative included.
 
-        :meth:`.elasticity.Corotational.force_differential`'s formula at each Gauss point.
+        :func:`.elasticity.stress_differential` at each Gauss point.
 
         Args:
             state: the elastic state at x.
@@ -146,21 +152,7 @@ class QuadraticCorotational:
         Returns:
             (N, 3) force increment, N.
         """
-        R = state.rotations
-        S = state.strains + np.eye(3)
-        dF = self.deformation_gradients(dx)
-        M = np.matmul(np.transpose(R, (0, 2, 1)), dF)
-        skew = M - np.transpose(M, (0, 2, 1))
-        vee = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
-        trace_S = np.einsum("pii->p", S)
-        omega = np.linalg.solve(trace_S[:, None, None] * np.eye(3) - S, vee[:, :, None])[:, :, 0]
-        hat = np.zeros_like(R)
-        hat[:, 0, 1], hat[:, 0, 2], hat[:, 1, 2] = -omega[:, 2], omega[:, 1], -omega[:, 0]
-        hat[:, 1, 0], hat[:, 2, 0], hat[:, 2, 1] = omega[:, 2], -omega[:, 1], omega[:, 0]
-        dR = np.matmul(R, hat)
-        mu, lam = self._mu3, self._lam3
-        dP = 2.0 * mu * (dF - dR) + lam * (trace_S - 3.0)[:, None, None] * dR
-        dP += lam * np.einsum("pii->p", M)[:, None, None] * R
+        dP = stress_differential(state, self.deformation_gradients(dx), self._mu3, self._lam3)
         return self._nodal_forces(dP * self._point_weights)
 
 
