@@ -5,30 +5,9 @@ step of each robot."""
 from __future__ import annotations
 
 import numpy as np
-import pyarrow as pa
-from rerun.chunk import Chunk, RrdReader
+from rrd_files import chunks, times
 
 from softproxy_bench import cli
-
-
-def chunks(path) -> dict[str, list[Chunk]]:
-    """The recording's chunks by entity path."""
-    found: dict[str, list[Chunk]] = {}
-    for chunk in RrdReader(path).stream().to_chunks():
-        found.setdefault(chunk.entity_path, []).append(chunk)
-    return found
-
-
-def frame_times(entity: list[Chunk], component: str) -> np.ndarray:
-    """Sorted ``sim_time`` (s) of the temporal rows holding ``component``."""
-    seconds: list[float] = []
-    for chunk in entity:
-        batch = chunk.to_record_batch()
-        if not chunk.is_static and component in batch.schema.names:
-            present = batch.column(component).is_valid().to_numpy(zero_copy_only=False)
-            ns = batch.column("sim_time").cast(pa.int64()).to_numpy()
-            seconds += list(ns[present] / 1e9)
-    return np.sort(seconds)
 
 
 def table_rows(out: str) -> list[list[str]]:
@@ -60,7 +39,7 @@ def test_the_trunk_demo_prints_both_models_and_records_them_side_by_side(tmp_pat
 
     found = chunks(path)
     for prefix in ("proxy", "fem"):  # every physics step of dt 0.01 s, from the reset on
-        at = frame_times(found[f"/{prefix}/surface"], "Mesh3D:vertex_positions")
+        at = times(found[f"/{prefix}/surface"], "Mesh3D:vertex_positions")
         np.testing.assert_allclose(at, np.arange(31) * 0.01, atol=1e-9)
         assert f"/{prefix}/goal" in found and f"/{prefix}/cube" in found
     assert "/fem/scalars/tracking_error" in found and "/fem/scalars/proxy_distance" in found

@@ -16,6 +16,7 @@ import pyarrow as pa
 import pytest
 import rerun as rr
 from rerun.chunk import Chunk, RrdReader
+from rrd_files import chunks, times
 
 from softproxy_bench import cli, evaluation, registry
 from softproxy_bench.viz import RecordEpisode, Recorder, substep_tap
@@ -24,14 +25,6 @@ TRUNK_POLICY = registry.load_agent("sb3-ppo").shipped()["Trunk-Proxy-v0"]
 
 
 # Reading a recording back --------------------------------------------------------------
-
-
-def chunks(path: Path) -> dict[str, list[Chunk]]:
-    """The recording's chunks by entity path."""
-    found: dict[str, list[Chunk]] = {}
-    for chunk in RrdReader(path).stream().to_chunks():
-        found.setdefault(chunk.entity_path, []).append(chunk)
-    return found
 
 
 def values(entity: list[Chunk], component: str, static: bool) -> list:
@@ -43,18 +36,6 @@ def values(entity: list[Chunk], component: str, static: bool) -> list:
         if chunk.is_static == static and component in batch.schema.names:
             rows += [v for v in batch.column(component).to_pylist() if v is not None]
     return rows
-
-
-def times(entity: list[Chunk], component: str) -> np.ndarray:
-    """Sorted ``sim_time`` (s) of the temporal rows holding ``component``."""
-    seconds: list[float] = []
-    for chunk in entity:
-        batch = chunk.to_record_batch()
-        if not chunk.is_static and component in batch.schema.names:
-            present = batch.column(component).is_valid().to_numpy(zero_copy_only=False)
-            ns = batch.column("sim_time").cast(pa.int64()).to_numpy()
-            seconds += list(ns[present] / 1e9)
-    return np.sort(seconds)
 
 
 def frames_at(entity: list[Chunk], component: str, dt: float = 0.01) -> dict[int, np.ndarray]:
