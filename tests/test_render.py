@@ -387,10 +387,14 @@ def test_a_transfer_env_renders_the_proxy_beside_the_fem(env_id):
     env = gym.make(env_id, render_mode="rgb_array", width=96, height=64)
     assert env.metadata["render_fps"] == pytest.approx(1.0 / env.unwrapped.task.control_dt)
     env.reset(seed=0)
+    if env_id.startswith("Trunk"):  # one step bends the two models apart (the FEM lags)
+        env.step(np.array([1.0, 0.0, 1.0, 0.0, 1.0], dtype=np.float32))
     frame = env.render()
     inner = env.unwrapped
     assert frame.shape == (64, 192, 3) and frame.dtype == np.uint8
     np.testing.assert_array_equal(frame[:, :96], inner.proxy.render())
     np.testing.assert_array_equal(frame[:, 96:], inner.fem.render())
+    if env_id.startswith("Trunk"):  # so the halves' order is seen
+        assert not np.array_equal(frame[:, :96], frame[:, 96:])
     env.close()
     assert gym.make(env_id, render_mode=None).render_mode is None
