@@ -14,6 +14,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from softproxy_bench.evaluation import (
+    Policy,
     PolicyCard,
     design_hash,
     evaluate,
@@ -72,7 +73,7 @@ def demonstrations(
     seed: int,
     gamma: float,
     noise: float = 0.0,
-    student: Any = None,
+    student: Policy | None = None,
     progress: bool = False,
     desc: str = "teacher episodes",
 ) -> Demonstrations:
@@ -182,7 +183,7 @@ class Validator:
         self.best_timesteps = -1
         self.history: list[tuple[int, float, float]] = []
 
-    def __call__(self, policy: Any, timesteps: int) -> tuple[float, float]:
+    def __call__(self, policy: Policy, timesteps: int) -> tuple[float, float]:
         with tqdm(
             total=self.episodes, desc="validation", disable=not self.progress, leave=False
         ) as bar:

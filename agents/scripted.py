@@ -16,6 +16,8 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from softproxy_bench.evaluation import Policy
+
 __all__ = [
     "SCRIPTED",
     "MultigaitGait",
@@ -215,7 +217,7 @@ class ScriptedAgent:
     proxy_layout: ClassVar[bool] = True
 
     @staticmethod
-    def policy(env: gym.Env, seed: int = 0, **_: Any) -> Any:
+    def policy(env: gym.Env, seed: int = 0, **_: Any) -> Policy:
         robot = env.unwrapped.task.robot
         if robot not in SCRIPTED:
             raise KeyError(f"no scripted policy for robot {robot!r}; have {sorted(SCRIPTED)}")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
+import re
+from functools import cache
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -20,7 +23,7 @@ from softproxy_bench.simulation import (
 from softproxy_bench.task import Task, check_integer
 from softproxy_bench.watchdog import Watchdog
 
-__all__ = ["RegisteredEnv", "SoftRobotEnv"]
+__all__ = ["RegisteredEnv", "SoftRobotEnv", "id_class"]
 
 
 class SoftRobotEnv(gym.Env):
@@ -28,7 +31,8 @@ class SoftRobotEnv(gym.Env):
 
     Reached through ``gymnasium.make("{Robot}-{Proxy|FEM}-v0", **kwargs)``
     (:class:`RegisteredEnv`: the ID fixes ``task`` and ``fidelity``, the other keywords are
-    these); the task's own docstring describes its observation, action and reward.
+    these); the task's own docstring describes its observation, action and reward, and is
+    the docstring of the env so made (``help(env.unwrapped)``, :func:`id_class`).
 
     Arguments:
         task: task name (entry point of ``softproxy_bench.tasks``) or a Task instance.
@@ -288,11 +292,75 @@ class RegisteredEnv(SoftRobotEnv):
     """The env of a registered ID, ``gymnasium.make(env_id, **kwargs)``: the ID's task on
     the ID's fidelity, the keywords otherwise :class:`SoftRobotEnv`'s.
 
+    An instance's class is the ID's subclass of this one (:func:`id_class`), whose
+    docstring is the task's, so ``help(env.unwrapped)`` documents its spaces and rewards.
+
     Raises:
         ValueError: ``task=`` or ``fidelity=`` given (:func:`~.registry.check_id_keywords`).
     """
+
+    def __new__(cls, env_id: str, **kwargs: Any) -> RegisteredEnv:
+        if "_documents" not in cls.__dict__:
+            backend = kwargs.get("backend")
+            cls = id_class(cls, env_id, backend if isinstance(backend, str) else None)
+        return super().__new__(cls)
 
     def __init__(self, env_id: str, **kwargs: Any) -> None:
         registry.check_id_keywords(env_id, kwargs)
         task_name, fidelity = registry.env_ids()[env_id]
         super().__init__(task_name, fidelity, **kwargs)
+
+
+def _documentation(env_id: str, backend: Any) -> tuple[type[Task], str] | None:
+    """The task class of a registered ID and the line naming its backend(s), or None for
+    an ID that is not registered."""
+    if env_id in registry.env_ids():
+        task_name, fidelity = registry.env_ids()[env_id]
+        name = registry.DEFAULT_BACKENDS[fidelity] if backend is None else backend
+        model = {"proxy": "the proxy", "fem": "the FEM"}[fidelity]
+        line = f"Backend: {name} ({model}; SoftRobotEnv documents the keywords of gymnasium.make)."
+    elif env_id in registry.transfer_ids():
+        task_name = registry.transfer_ids()[env_id]
+        name = registry.DEFAULT_BACKENDS["proxy"] if backend is None else backend
+        line = (
+            f"Backends: {name} (the proxy) driving {registry.DEFAULT_BACKENDS['fem']} (the "
+            "FEM) through the inverse QP; TransferEnv documents the keywords of gymnasium.make."
+        )
+    else:
+        return None
+    return registry.load_task(task_name), line
+
+
+def _remake(base: type, env_id: str, backend: Any) -> Any:
+    """An empty instance of ``id_class(base, env_id, backend)`` (pickle fills its state)."""
+    return object.__new__(id_class(base, env_id, backend))
+
+
+def _reduce_ex(self: Any, protocol: Any) -> tuple[Any, ...]:
+    """Pickle an instance of a class made by :func:`id_class` as what makes the class
+    again, with the state its base pickles."""
+    _, _, *state = super(type(self), self).__reduce_ex__(protocol)
+    return (_remake, type(self)._documents, *state)
+
+
+@cache
+def id_class(base: type, env_id: str, backend: Any = None) -> type:
+    """The class of ``env_id``'s envs on ``backend`` (None: the default): a subclass of
+    ``base`` named after the ID, documented with the task's docstring (its Action Space,
+    Observation Space and Rewards) followed by a line naming the backend, so that
+    ``help(env.unwrapped)`` and ``pydoc`` show them. ``base`` itself for an ID that is not
+    registered. Its instances pickle as ``base``'s do."""
+    found = _documentation(env_id, backend)
+    if found is None:
+        return base
+    task_cls, line = found
+    task_doc = task_cls.__doc__ if task_cls.__doc__ is not None else base.__doc__ or ""
+    name = "".join(part[:1].upper() + part[1:] for part in re.findall(r"[0-9A-Za-z]+", env_id))
+    namespace = {
+        "__doc__": f"{inspect.cleandoc(task_doc)}\n\n{line}\n",
+        "__module__": base.__module__,
+        "__qualname__": name,
+        "__reduce_ex__": _reduce_ex,
+        "_documents": (base, env_id, backend),
+    }
+    return type(name, (base,), namespace)

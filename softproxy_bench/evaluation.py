@@ -1,18 +1,14 @@
-"""Evaluate a policy on seeded episodes; policy cards (what a policy file was trained for).
+"""Evaluate a policy on seeded episodes; policy cards (what a policy file was trained for);
+the contract of agents.
 
 A *policy* is a callable ``obs -> action`` (float32 arrays of the env's spaces). It may
 have ``reset(seed)``, called at the start of every episode with that episode's seed (a
 stateful heuristic clears its phase, a random policy reseeds).
 
 An *agent* is a plugin of entry-point group ``softproxy_bench.agents``, found with
-:func:`softproxy_bench.registry.load_agent`; the core never imports one by name. It has
-
-- ``trainable`` (bool);
-- ``policy(env, seed=0, path=None) -> Policy`` — a scripted agent ignores ``path``; a
-  learner loads the policy file at ``path`` (checking its card) or, with None, the one it
-  ships for the env's ID;
-- learners also ``train(env_id, *, out, timesteps, seed, n_envs, backend, env_kwargs,
-  progress) -> Path`` (the policy file written) and ``shipped() -> dict[str, Path]``.
+:func:`softproxy_bench.registry.load_agent`; the core never imports one by name. What it
+has is :class:`Agent` (``trainable``, ``policy``); a learner is also a :class:`Learner`
+(``train``, ``shipped``).
 
 A *policy file* ``NAME.npz`` has its card ``NAME.json`` beside it (:class:`PolicyCard`).
 """
@@ -25,7 +21,7 @@ import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -34,8 +30,10 @@ from softproxy_bench.task import check_integer
 
 __all__ = [
     "CARD_FORMAT",
+    "Agent",
     "EvaluationResult",
     "IncompatiblePolicy",
+    "Learner",
     "Policy",
     "PolicyCard",
     "card_path",
@@ -48,6 +46,67 @@ __all__ = [
 
 Policy = Callable[[np.ndarray], np.ndarray]
 CARD_FORMAT = 1
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """An agent: what :func:`~softproxy_bench.registry.load_agent` returns for a plugin of
+    entry-point group ``softproxy_bench.agents`` (the project's are classes whose members
+    are class or static methods, used without an instance).
+
+    An agent may also have ``proxy_layout`` (bool; False where absent): its policies act in
+    the proxy's action layout, so a FEM env for them is made with
+    ``command="configuration"``.
+    """
+
+    @property
+    def trainable(self) -> bool:
+        """Whether the agent learns; one that does is also a :class:`Learner`."""
+        ...
+
+    def policy(self, env: gym.Env, seed: int = 0, path: str | Path | None = None) -> Policy:
+        """The policy that drives ``env``. A scripted agent ignores ``path``; a learner
+        loads the policy file at ``path`` (checking its card against the env) or, with
+        None, the one it ships for the env's ID (KeyError if it ships none). ``seed``
+        seeds a random policy."""
+        ...
+
+
+@runtime_checkable
+class Learner(Agent, Protocol):
+    """An agent that trains policies and ships some (``trainable`` is True)."""
+
+    def train(
+        self,
+        env_id: str,
+        *,
+        out: str | Path,
+        timesteps: int | None = None,
+        seed: int = 0,
+        n_envs: int | None = None,
+        backend: str | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+        progress: bool = True,
+        eval_episodes: int = 50,
+        **overrides: Any,
+    ) -> Path:
+        """Train on the registered ID ``env_id`` and return the policy file written under
+        ``out`` (its card beside it).
+
+        Args:
+            timesteps: the env steps all of training may take; None: the agent's recipe.
+            seed: the training seed.
+            n_envs: parallel envs; None: the recipe's.
+            backend, env_kwargs: the training env, as :func:`make_env` takes them.
+            progress: show progress bars.
+            eval_episodes: held-out episodes of the evaluation written on the card.
+            **overrides: hyperparameters replacing the recipe's.
+        """
+        ...
+
+    def shipped(self) -> dict[str, Path]:
+        """Env ID → the policy file this agent ships for it (loaded when no path is given)."""
+        ...
 
 
 class IncompatiblePolicy(ValueError):

@@ -236,11 +236,16 @@ def check_id_keywords(env_id: str, kwargs: dict[str, Any]) -> None:
 
 
 def make_transfer_env(env_id: str, **kwargs: Any) -> gym.Env:
-    """Entry point of the transfer IDs: the TransferEnv of the ID's task."""
+    """Entry point of the transfer IDs: the TransferEnv of the ID's task, as an instance of
+    the ID's subclass documented with the task's docstring (:func:`~.env.id_class`)."""
     check_id_keywords(env_id, kwargs)
-    from softproxy_bench.transfer import TransferEnv  # it imports the env, which imports us
+    # They import the env module, which imports this one.
+    from softproxy_bench.env import id_class
+    from softproxy_bench.transfer import TransferEnv
 
-    return TransferEnv(transfer_ids()[env_id], **kwargs)
+    backend = kwargs.get("backend")
+    env_cls = id_class(TransferEnv, env_id, backend if isinstance(backend, str) else None)
+    return env_cls(transfer_ids()[env_id], **kwargs)
 
 
 def register_envs() -> None:

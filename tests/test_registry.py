@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import inspect
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -13,6 +15,7 @@ import pytest
 import softproxy_bench
 from softproxy_bench import registry
 from softproxy_bench.cli import main
+from softproxy_bench.evaluation import Agent, Learner
 
 TOY_BACKEND = '''
 """A third-party backend: a rigid, straight robot whose base slides (no bending)."""
@@ -158,3 +161,53 @@ def test_cli_reports_unknown_backend(capsys):
 def test_package_exports():
     for name in softproxy_bench.__all__:
         assert hasattr(softproxy_bench, name)
+
+
+def _keywords(method) -> dict:
+    """The keywords a protocol's method is called with after its first argument (the env
+    or its ID), each at its default (``out``, which has none, a path)."""
+    params = list(inspect.signature(method).parameters.values())[2:]  # after self, target
+    return {
+        p.name: Path("out") if p.default is p.empty else p.default
+        for p in params
+        if p.kind is not p.VAR_KEYWORD
+    }
+
+
+def test_every_registered_agent_keeps_the_agent_contract():
+    agents = registry.agents()
+    assert {"sb3-ppo", "rsl-ppo", "scripted", "random"} <= set(agents)
+    env = gym.make("Trunk-Proxy-v0")
+    obs, _ = env.reset(seed=0)
+    for name, plugin in agents.items():
+        agent = plugin.loaded
+        assert isinstance(agent, Agent), name
+        assert isinstance(agent.trainable, bool), name
+        # Every keyword its callers may pass is taken.
+        inspect.signature(agent.policy).bind(env, **_keywords(Agent.policy))
+        if agent.trainable:
+            assert isinstance(agent, Learner), name
+            inspect.signature(agent.train).bind("Trunk-Proxy-v0", **_keywords(Learner.train))
+            shipped = agent.shipped()
+            assert all(isinstance(path, Path) and path.is_file() for path in shipped.values())
+            if "Trunk-Proxy-v0" not in shipped:
+                continue
+        policy = agent.policy(env, seed=0, path=None)
+        action = np.asarray(policy(obs), dtype=np.float32)
+        assert env.action_space.contains(action), (name, action)
+    env.close()
+
+
+def test_an_object_missing_a_member_is_no_agent():
+    class NoPolicy:
+        trainable = False
+
+    class NoTrain:
+        trainable = True
+
+        @staticmethod
+        def policy(env, seed=0, path=None):
+            return None
+
+    assert not isinstance(NoPolicy, Agent)
+    assert isinstance(NoTrain, Agent) and not isinstance(NoTrain, Learner)
