@@ -37,10 +37,15 @@ def test_resting_body_is_carried_by_the_floor_within_the_barrier_gap():
     assert drift < sim.contact.eps_v * sim.time
 
 
-@pytest.mark.parametrize("ratio", [0.97, 1.03])
-def test_slab_on_an_incline_sticks_below_and_slides_above_the_friction_angle(ratio):
-    """Gravity tilted by θ, tan θ = ``ratio`` μ (μ = 0.7, θ* = 35.0°), the slab set on the
-    floor at rest, 0.4 s: the threshold lies within 3 % of tan θ* = μ (Coulomb).
+@pytest.mark.parametrize(
+    ("ratio", "azimuth"), [(0.97, 0.0), (1.03, 0.0), (0.97, 30.0), (1.03, 30.0)]
+)
+def test_slab_on_an_incline_sticks_below_and_slides_above_the_friction_angle(ratio, azimuth):
+    """Gravity tilted by θ, tan θ = ``ratio`` μ (μ = 0.7, θ* = 35.0°), downhill at
+    ``azimuth`` degrees from the slab's long axis (30°: oblique to the mesh's rows), the
+    slab set on the floor at rest from t = 0, 0.4 s: the threshold lies within 3 % of
+    tan θ* = μ (Coulomb), whatever the direction (the friction cone is isotropic), and the
+    slab moves downhill (within 0.5° of the azimuth).
 
     Below, static friction holds: the smoothed law leaves a creep at the speed s where
     f(s) = 2s/ε − s²/ε² = tan θ/μ, s = ε (1 − √(1 − tan θ/μ)) = 0.083 mm/s (ε = 0.1 mm/s),
@@ -53,15 +58,21 @@ def test_slab_on_an_incline_sticks_below_and_slides_above_the_friction_angle(rat
     task = WalkForward()
     mu, gravity = task.design.friction, 9.81
     theta = np.arctan(ratio * mu)
-    tilted = replace(task.scene, gravity=(gravity * np.sin(theta), 0.0, -gravity * np.cos(theta)))
+    downhill = np.array([np.cos(np.radians(azimuth)), np.sin(np.radians(azimuth))])
+    along = gravity * np.sin(theta) * downhill
+    tilted = replace(task.scene, gravity=(along[0], along[1], -gravity * np.cos(theta)))
     sim = PneumaticRobot(task.design, tilted, dt=DT, resolution=RESOLUTION)
     start = mass_centre(sim)
     steps = round(0.4 / DT)
     sim.step(steps)
-    moved = mass_centre(sim)[0] - start[0]
+    displacement = (mass_centre(sim) - start)[:2]
+    moved = float(displacement @ downhill)
+    heading = np.degrees(np.arctan2(displacement[1], displacement[0]))
+    assert heading == pytest.approx(azimuth, abs=0.5)
     if ratio < 1.0:
         eps = sim.contact.eps_v
-        speed = (sim.fem.masses @ sim.fem.velocities[:, 0]) / sim.fem.masses.sum()
+        velocity = (sim.fem.masses @ sim.fem.velocities[:, :2]) / sim.fem.masses.sum()
+        speed = float(velocity @ downhill)
         assert speed < eps
         assert speed == pytest.approx(eps * (1.0 - np.sqrt(1.0 - ratio)), rel=0.05)
     else:
