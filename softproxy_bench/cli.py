@@ -825,8 +825,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     suite = _suite(args.suite)
     out = Path(args.out or f"out/bench/{suite.name}")
+    if args.address is not None and args.executor != "ray":
+        raise _BadInput("--address joins a Ray cluster: give it with --executor ray")
     try:
-        result = run_suite(suite, out, args.workers, args.executor, not args.no_progress)
+        result = run_suite(
+            suite, out, args.workers, args.executor, not args.no_progress, args.address
+        )
     except ExecutorUnavailable as err:
         raise _BadInput(str(err)) from None
     print(
@@ -1053,9 +1057,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--out", default=None, help="results folder (default out/bench/SUITE)")
     bench.add_argument(
-        "--workers", type=_positive_int, default=1, help="runs at once (processes; default 1)"
+        "--workers",
+        type=_positive_int,
+        default=1,
+        help="runs at once (processes, or Ray tasks; default 1)",
     )
-    bench.add_argument("--executor", choices=("local", "ray"), default="local")
+    bench.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local (default): this machine's processes; ray: Ray tasks",
+    )
+    bench.add_argument(
+        "--address",
+        default=None,
+        help="with --executor ray: the Ray cluster to join (default: a local Ray of "
+        "--workers CPUs started for the run)",
+    )
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
     bench.set_defaults(func=_cmd_bench)
 

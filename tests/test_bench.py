@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib.util
 import json
 import os
 import re
@@ -20,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from softproxy_bench import cli
-from softproxy_bench.bench import SUITES, AgentSpec, Budget, Suite, store
+from softproxy_bench.bench import SUITES, AgentSpec, Budget, ProxyVariant, Suite, store
 from softproxy_bench.bench.executor import plan
 from softproxy_bench.bench.suite import CALIBRATED_MUJOCO, degraded
 
@@ -32,6 +31,27 @@ TINY = Suite(
     seeds=(0,),
     budget=Budget(eval_episodes=1, transfer_episodes=1, transfer_steps=1),
 )
+
+
+#: A proxy variant whose runs fail on their first environment.
+BROKEN = ProxyVariant("no-backend", backend="no-such-backend")
+#: Record keys that differ between two runs of one configuration: the wall times (the
+#: run's, its stages', an episode's and its real-time factor) and the commit (a checkout
+#: can move on between the two).
+VOLATILE = frozenset({"wall_time_s", "stage_wall_s", "wall_s", "rtf", "commit"})
+
+
+def read(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def comparable(value):
+    """``value`` (a record or a part of one) without its :data:`VOLATILE` keys, at any depth."""
+    if isinstance(value, dict):
+        return {k: comparable(v) for k, v in value.items() if k not in VOLATILE}
+    if isinstance(value, list):
+        return [comparable(v) for v in value]
+    return value
 
 
 def results_tables(markdown: str) -> list[str]:
@@ -55,19 +75,31 @@ def suite_file(tmp_path_factory) -> Path:
     return path
 
 
+def bench_argv(suite_file: Path, out: Path) -> list[str]:
+    """``softproxy bench``'s arguments on the suite file, no progress bars."""
+    return ["bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory, suite_file) -> Path:
     """The tiny suite run uninterrupted through the command line."""
     out = tmp_path_factory.mktemp("uninterrupted")
-    argv = ["bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
-    assert cli.main(argv) == 0
+    assert cli.main(bench_argv(suite_file, out)) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def on_ray(tmp_path_factory, suite_file) -> Path:
+    """The tiny suite run as Ray tasks on a local Ray of 2 CPUs, through the command line."""
+    pytest.importorskip("ray")
+    out = tmp_path_factory.mktemp("on_ray")
+    assert cli.main([*bench_argv(suite_file, out), "--executor", "ray", "--workers", "2"]) == 0
     return out
 
 
 def bench_command(suite_file: Path, out: Path) -> list[str]:
     """``softproxy bench`` on the suite file, as a command line of its own process."""
-    cli_module = [sys.executable, "-m", "softproxy_bench.cli"]
-    return [*cli_module, "bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
+    return [sys.executable, "-m", "softproxy_bench.cli", *bench_argv(suite_file, out)]
 
 
 def test_the_suite_runs_end_to_end_into_a_table_and_a_plot(finished):
@@ -142,8 +174,7 @@ def test_a_corrupt_record_is_reported_by_name_and_redone(tmp_path, suite_file, f
     err = capsys.readouterr().err
     assert f"{victim}: is no valid JSON" in err and f"{stray}: is a partial record" in err
 
-    argv = ["bench", "--suite", str(suite_file), "--out", str(out), "--no-progress"]
-    assert cli.main(argv) == 0
+    assert cli.main(bench_argv(suite_file, out)) == 0
     captured = capsys.readouterr()
     assert f"redoing: {victim}: is no valid JSON" in captured.err
     assert f"redoing: {stray}: is a partial record" in captured.err
@@ -180,12 +211,68 @@ def test_the_leaderboard_command_writes_into_a_folder_and_refuses_an_empty_one(
     assert len(err.splitlines()) == 1 and "holds no finished run records" in err
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
-def test_the_ray_executor_names_its_missing_package(tmp_path, capsys):
+def test_the_ray_executor_names_its_missing_package(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # find_spec and import both see no ray
     assert cli.main(["bench", "--executor", "ray", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "needs the ray package" in err and "pip install" in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_ray_executor_runs_the_suite_into_the_local_executors_records(finished, on_ray):
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized()  # the runner shut down the Ray it started
+    assert sorted(digests(on_ray)) == sorted(digests(finished))
+    for config in TINY.runs():
+        local, remote = (read(store.record_path(out, config.run_id)) for out in (finished, on_ray))
+        assert comparable(remote) == comparable(local)
+
+
+def test_a_rerun_on_ray_skips_finished_runs_redoes_a_missing_one_and_reports_failures(
+    tmp_path, on_ray, capsys
+):
+    out = tmp_path / "resumed"
+    shutil.copytree(on_ray, out)
+    missing = store.record_path(out, TINY.runs()[2].run_id)
+    expected = comparable(read(missing))
+    missing.unlink()
+    kept = digests(out)
+    suite = dataclasses.replace(TINY, variants=(*TINY.variants, BROKEN))
+    suite_file = tmp_path / "broken.json"
+    suite_file.write_text(json.dumps(suite.as_dict()))
+
+    assert cli.main([*bench_argv(suite_file, out), "--executor", "ray", "--workers", "1"]) == 1
+    captured = capsys.readouterr()
+    assert f"{len(kept)} of {len(suite.runs())} runs already finished" in captured.err
+    assert f"1 runs done, {len(kept)} already finished, 2 failed" in captured.out
+    for config in suite.runs():
+        if config.variant == BROKEN:
+            assert f"run {config.run_id} failed: BackendNotFound: unknown proxy" in captured.err
+            assert not store.record_path(out, config.run_id).exists()
+    after = digests(out)
+    assert {name: after[name] for name in kept} == kept  # untouched: same mtime and bytes
+    assert comparable(read(missing)) == expected
+
+
+def test_the_ray_executor_joins_the_given_address_or_says_why_not(
+    tmp_path, suite_file, monkeypatch, capsys
+):
+    ray = pytest.importorskip("ray")
+    asked = {}
+
+    def unreachable(address=None, **options):
+        asked.update(options, address=address)
+        raise ConnectionError("no cluster there")
+
+    monkeypatch.setattr(ray, "init", unreachable)
+    argv = [*bench_argv(suite_file, tmp_path), "--executor", "ray", "--address", "ray://head:1"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot join ray://head:1: no cluster there" in err
+    assert asked["address"] == "ray://head:1" and asked["num_cpus"] is None
+    assert cli.main([*bench_argv(suite_file, tmp_path), "--address", "ray://head:1"]) == 2
+    assert "give it with --executor ray" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
 
 

@@ -4,7 +4,8 @@
   seeds, a budget), ``SUITES["smoke"]`` and ``SUITES["paper"]``;
 - :mod:`~softproxy_bench.bench.run`: one run's stages, into its record;
 - :mod:`~softproxy_bench.bench.store`: the records, one JSON file per finished run;
-- :mod:`~softproxy_bench.bench.executor`: the local process-pool executor, with progress;
+- :mod:`~softproxy_bench.bench.executor`: the local process-pool and the Ray executors,
+  with progress;
 - :mod:`~softproxy_bench.bench.leaderboard`: markdown tables and a plot of a store;
 - :mod:`~softproxy_bench.bench.demo`: ``softproxy demo``.
 """
