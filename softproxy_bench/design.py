@@ -184,7 +184,8 @@ class Cable:
     Attributes:
         name: unique name.
         path: (K, 3) points the cable runs through, from its entry to its anchored end, m.
-        stroke_max: largest pulled length, m (the stroke range is [0, stroke_max]).
+        stroke_max: largest pulled length, m; a command may pay the cable out as far
+            (the command layout: :class:`~softproxy_bench.simulation.Simulation`).
         rate: rate limit of the commanded stroke, m/s.
     """
 
@@ -468,7 +469,7 @@ class RobotDesign:
 
     @property
     def n_configuration(self) -> int:
-        """Length of a proxy command: one curvature per bending DoF, plus the base."""
+        """Length of a proxy command (layout: :class:`~softproxy_bench.simulation.Simulation`)."""
         return len(self.bending_dofs) + (self.base is not None)
 
     def actuator_ramp_time(self) -> float:
@@ -482,8 +483,8 @@ class RobotDesign:
         return min(times, default=math.inf)
 
     def configuration_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(low, high, rate) of a proxy command, in its layout: curvatures ±κ_max (1/m)
-        at their rate limits (1/(m·s)), then the base range (m) at its rate (m/s)."""
+        """(low, high, rate) of each entry of a proxy command, in its layout and units
+        (:class:`~softproxy_bench.simulation.Simulation`)."""
         kappa = np.array([dof.curvature_max for _, dof in self.bending_dofs])
         rate = np.array([dof.curvature_rate for _, dof in self.bending_dofs])
         low, high = -kappa, kappa

@@ -33,10 +33,23 @@ def check_time_step(dt: float, max_dt: float, limit: str) -> None:
 class Simulation(Protocol):
     """A running simulation of one robot in one scene.
 
-    A proxy's command is configuration: one pre-curvature per bending DoF (1/m, in
-    ``design.bending_dofs`` order) followed by the base position (m). A FEM's command is
-    actuation (cable strokes in m, then the base position in m). ``actuate`` sets the
-    target; ``step`` moves the commanded values toward it at the design's rate limits.
+    The command layout, stated here for every backend:
+
+    - a proxy's command is configuration: one pre-curvature per bending DoF, 1/m, in
+      ``design.bending_dofs`` order, within ±``curvature_max`` at ``curvature_rate``
+      (1/(m·s)) (:meth:`~softproxy_bench.design.RobotDesign.configuration_limits`);
+    - a cable-driven FEM's is actuation: one stroke per cable, m, in ``design.cables``
+      order, within ±``stroke_max`` at the cable's ``rate`` (m/s). A positive stroke s
+      pulls the cable in (its length ℓ(x) ≤ ℓ₀ − s), a negative one pays it out: the
+      cable may lengthen by |s| before it pulls;
+    - a pneumatic FEM's is actuation: one volume growth ΔV per cavity, m³, in
+      ``design.cavities`` order, within [0, ``volume_max``] at the cavity's ``rate``
+      (m³/s);
+    - then, where the design has a base (a floating design has none), the base position
+      along its axis, m, within ``base.range`` at ``base.rate`` (m/s).
+
+    ``actuate`` sets the target, clipped to those ranges; ``step`` moves the commanded
+    values toward it at those rate limits (:class:`~softproxy_bench.ramp.CommandRamp`).
     """
 
     design: RobotDesign

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from softproxy_bench.design import RobotDesign
+from softproxy_bench.ramp import CommandRamp
 
 __all__ = ["Skeleton", "SkinnedProxy", "Skinning", "hinge_order", "orthonormal_frame"]
 
@@ -176,20 +177,20 @@ class Skinning:
 
 
 class SkinnedProxy(abc.ABC):
-    """What every proxy backend shares: the rate-limited configuration command, and state
-    points and skinned surface from the skeleton frames.
+    """What every proxy backend shares: the rate-limited configuration command (its layout:
+    :class:`~softproxy_bench.simulation.Simulation`), and state points and skinned surface
+    from the skeleton frames.
 
     A backend calls :meth:`_init_skeleton` once, implements :meth:`_read_frames` (and
     :meth:`_read_state_frames` where the state points' frames alone are cheaper to read), calls
     :meth:`_frames_changed` whenever its state changes (frames and state points are
     computed once per state, however many accessors ask) and takes each step's commands
-    from :meth:`_ramp`.
+    from ``self._ramp`` (:class:`~softproxy_bench.ramp.CommandRamp`), from ``_commanded``
+    toward ``_target``.
     """
 
     def _init_skeleton(self, design: RobotDesign) -> None:
-        self._low, self._high, self._rate = design.configuration_limits()
-        # (n, dt) -> (r·i·dt, −r·i·dt), i = 1…n: an env steps by the same n every time.
-        self._reach: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+        self._ramp = CommandRamp(*design.configuration_limits())
         self._skeleton = Skeleton.from_design(design)
         self._state_j, self._state_k, w = self._skeleton.points_along(design.n_state_points)
         self._state_w, self._state_1mw = w[:, None], (1 - w)[:, None]
@@ -198,28 +199,13 @@ class SkinnedProxy(abc.ABC):
         self._points_cache: np.ndarray | None = None
 
     def _reset_command(self) -> None:
-        """Command and target back to zero curvature, base at 0 (clipped to its range)."""
-        self._commanded = np.clip(np.zeros(len(self._rate)), self._low, self._high)
+        """Command and target back to rest (:meth:`~softproxy_bench.ramp.CommandRamp.rest`)."""
+        self._commanded = self._ramp.rest()
         self._target = self._commanded.copy()
 
     def actuate(self, command: np.ndarray) -> None:
-        """Set the target configuration; clipped to the design's limits."""
-        command = np.asarray(command, dtype=float)
-        if command.shape != self._target.shape:
-            raise ValueError(f"command must have shape {self._target.shape}, got {command.shape}")
-        # The array method is np.clip without its Python wrapper (half the cost).
-        self._target = command.clip(self._low, self._high)
-
-    def _ramp(self, n: int, dt: float, out: np.ndarray | None = None) -> np.ndarray:
-        """(n, C) commands of the next n steps: c_i = c_0 + clip(target − c_0, ±r·i·dt);
-        written into ``out`` where given."""
-        bounds = self._reach.get((n, dt))
-        if bounds is None:
-            reach = self._rate * dt * np.arange(1, n + 1)[:, None]
-            bounds = self._reach[n, dt] = (reach, -reach)
-        reach, minus_reach = bounds
-        step = (self._target - self._commanded).clip(minus_reach, reach)
-        return np.add(self._commanded, step, out=out)
+        """Set the target configuration, clipped to its ranges."""
+        self._target = self._ramp.clip(command)
 
     @abc.abstractmethod
     def _read_frames(self) -> tuple[np.ndarray, np.ndarray]:

@@ -286,8 +286,9 @@ class CubePush(Task):
     Proxy: ``Box(-1, 1, (5,))`` — target pre-curvature ``a·κ_max`` of (base half toward +y,
     base half toward +z, tip half toward +y, tip half toward +z), then the base position
     ``low + (a + 1)/2 · (high − low)``. FEM: ``Box(-1, 1, (9,))`` — the 8 cable strokes
-    ``(a + 1)/2 · stroke_max`` (long +y, +z, −y, −z, then short), then the base. Targets
-    are reached at the rate limits; actions outside [-1, 1] are clipped.
+    ``(a + 1)/2 · stroke_max`` (long +y, +z, −y, −z, then short), then the base. The
+    commands' layout, ranges and rate limits: :class:`~softproxy_bench.simulation.Simulation`;
+    actions outside [-1, 1] are clipped.
 
     ## Observation Space
     ``Box(-10, 10, (53,), float32)``: 16 skeleton state points spread uniformly along the

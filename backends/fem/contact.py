@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from softproxy_bench.design import Floor
+from softproxy_bench.vectors import cross
 
 from .rigid import RigidBody, quat_to_matrix
 from .simulation import StepSystem
@@ -290,18 +291,11 @@ def solve_pgs(
     return PGSResult(lam, delta, sweeps, float(residual))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of two 3-vectors (np.cross costs ~20× more on single vectors)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _tangents(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    t1 = _cross(normal, helper)
+    t1 = cross(normal, helper)
     t1 /= np.linalg.norm(t1)
-    return t1, _cross(normal, t1)
+    return t1, cross(normal, t1)
 
 
 def _node_rows(node: int, directions) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -314,7 +308,7 @@ def _body_rows(n_rigid: int, b: int, arm: np.ndarray, directions, sign: float) -
     for d in directions:
         row = np.zeros(n_rigid)
         row[6 * b : 6 * b + 3] = sign * d
-        row[6 * b + 3 : 6 * b + 6] = sign * _cross(arm, d)
+        row[6 * b + 3 : 6 * b + 6] = sign * cross(arm, d)
         rows.append(row)
     return rows
 
@@ -357,7 +351,7 @@ def add_body_floor_contacts(
     near = gaps < margin
     for corner in np.flatnonzero(near):
         arm = arms[corner]
-        point_v = v + _cross(w, arm)
+        point_v = v + cross(w, arm)
         q = [gaps[corner], h * t1 @ point_v, h * t2 @ point_v]
         rigid = _body_rows(rows.n_rigid_dofs, b, arm, (normal, t1, t2), 1.0)
         rows.add_contact(q, None, rigid, body.box.friction, tag=("object-floor", b, int(corner)))
@@ -393,7 +387,7 @@ def add_node_body_contacts(
         surface[axis] = sign * body.half[axis]
         arm = rotation @ surface
         t1, t2 = _tangents(normal)
-        slip = v_free[node] - (v + _cross(w, arm))
+        slip = v_free[node] - (v + cross(w, arm))
         q = [exc[axis], h * t1 @ slip, h * t2 @ slip]
         rigid = _body_rows(rows.n_rigid_dofs, b, arm, (normal, t1, t2), -1.0)
         rows.add_contact(
@@ -431,7 +425,7 @@ def compliance(
     Y = np.zeros((len(system.free_dofs), rows.n_rows))
     if G.nnz:
         Y = system.response(G)
-        W += h * np.asarray(G[:, system.free_dofs] @ Y)
+        W += h * system.compliance(G, Y)
     if bodies:
         inverse = np.zeros((rows.n_rigid_dofs, rows.n_rigid_dofs))
         for b, (body, motion) in enumerate(zip(bodies, motions, strict=True)):

@@ -52,12 +52,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from softproxy_bench.simulation import SimulationDiverged
+
 from .linsolve import LinearSolver
 
 __all__ = ["ContactNotConverged", "FloorContact", "FloorSolve"]
 
 
-class ContactNotConverged(RuntimeError):
+class ContactNotConverged(SimulationDiverged):
     """The contact iteration did not settle within its cap."""
 
 

@@ -10,8 +10,8 @@ mesh-dependent (one gait cycle, resolution 1 against 2: 74 % apart with per-tet 
 robot is free-floating (no node is clamped; the step matrix is SPD thanks to the mass) and
 rests on the scene's floor.
 
-Command layout: the target volume growth ΔV of each cavity, m³, in ``design.cavities``
-order, clipped to [0, volume_max] and ramped toward at the cavities' rate limits (m³/s).
+Its command is a pneumatic FEM's actuation, the cavities' volume growths ΔV (layout:
+:class:`~softproxy_bench.simulation.Simulation`).
 
 Each step of dt:
 
@@ -45,6 +45,7 @@ import numpy as np
 
 from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
 from softproxy_bench.inverse import InverseProblem
+from softproxy_bench.ramp import CommandRamp
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cavity import CavitySurface
@@ -52,7 +53,6 @@ from .embedding import design_embeddings
 from .floor_contact import ContactNotConverged, FloorContact, FloorSolve
 from .linsolve import make_solver
 from .simulation import FEMSimulation
-from .simulation import SimulationDiverged as FEMDiverged
 from .slab import slab_mesh
 
 __all__ = ["PneumaticRobot"]
@@ -213,8 +213,11 @@ class PneumaticRobot:
         inner = np.unique(np.concatenate(slab.cavity_faces)) if slab.cavity_faces else []
         self._contact_nodes = np.setdiff1d(np.unique(boundary), inner)
         self._state_map, self._surface_map = design_embeddings(self.mesh, design)
-        self._rate = np.array([c.rate for c in design.cavities])
-        self._high = np.array([c.volume_max for c in design.cavities])
+        self._ramp = CommandRamp(
+            low=np.zeros(len(design.cavities)),
+            high=np.array([c.volume_max for c in design.cavities]),
+            rate=np.array([c.rate for c in design.cavities]),
+        )
         self.margin = contact_margin
         self.reset()
 
@@ -230,8 +233,8 @@ class PneumaticRobot:
     def reset(self) -> None:
         self.fem.reset()
         self.contact.reset()
-        self._commanded = np.zeros(len(self.cavities))
-        self._target = np.zeros(len(self.cavities))
+        self._commanded = self._ramp.rest()
+        self._target = self._ramp.rest()
         self._last_change = np.zeros(len(self.cavities))  # m³: the last step's command change
         self.pressures = np.zeros(len(self.cavities))
         self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
@@ -239,13 +242,14 @@ class PneumaticRobot:
         self.newton_iterations = 0
 
     def actuate(self, command: np.ndarray) -> None:
-        """Target volume growths (K,) m³, clipped to [0, volume_max]."""
+        """Set the target volume growths, clipped to their ranges; a non-finite one raises
+        ValueError."""
         command = np.asarray(command, dtype=float)
-        if command.shape != self._target.shape:
-            raise ValueError(f"command must have shape {self._target.shape}, got {command.shape}")
+        target = self._ramp.clip(command)
+        # Checked before clipping turns an inf into volume_max.
         if not np.isfinite(command).all():
             raise ValueError(f"command must be finite, got {command}")
-        self._target = np.clip(command, 0.0, self._high)
+        self._target = target
 
     @property
     def commanded_volumes(self) -> np.ndarray:
@@ -258,11 +262,8 @@ class PneumaticRobot:
         return np.array([c.volume(x) for c in self.cavities]) - self.rest_volumes
 
     def step(self, n: int = 1) -> None:
-        try:
-            for _ in range(n):
-                self._substep()
-        except (FEMDiverged, ContactNotConverged) as err:
-            raise SimulationDiverged(str(err)) from err
+        for _ in range(n):
+            self._substep()
 
     def step_inverse(self, solve: Callable[[InverseProblem], np.ndarray]) -> InverseProblem:
         """One step of dt whose cavity volumes come from an inverse model.
@@ -285,10 +286,7 @@ class PneumaticRobot:
             problems.append(problem)
             return np.clip(solve(problem), *problem.displacement_bounds.T)
 
-        try:
-            self._substep(volumes)
-        except (FEMDiverged, ContactNotConverged) as err:
-            raise SimulationDiverged(str(err)) from err
+        self._substep(volumes)
         return problems[0]
 
     def _inverse_problem(
@@ -344,13 +342,7 @@ class PneumaticRobot:
         again with the volumes it returns."""
         h = self.dt
         previous = self._commanded.copy()
-        window = np.stack(
-            [
-                np.maximum(0.0, previous - self._rate * h),
-                np.minimum(self._high, previous + self._rate * h),
-            ],
-            axis=1,
-        )
+        window = self._ramp.window(previous, h)
         if inverse is None:
             self._commanded = np.clip(self._target, *window.T)
         else:
@@ -410,7 +402,7 @@ class PneumaticRobot:
             if iteration and change <= self.newton_tol:
                 break
             if iteration == self.max_newton:
-                raise FEMDiverged(
+                raise SimulationDiverged(
                     f"t = {self.time:.4g} s: implicit Euler's Newton iterations still moved "
                     f"{change:.2e} m after {self.max_newton} (newton_tol {self.newton_tol} m)"
                 )

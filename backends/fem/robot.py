@@ -27,6 +27,7 @@ import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene, TaperedCylinderBody
 from softproxy_bench.inverse import InverseProblem
+from softproxy_bench.ramp import CommandRamp
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cables import EmbeddedCable
@@ -44,7 +45,6 @@ from .embedding import design_embeddings
 from .mesh import TetMesh
 from .rigid import RigidBody
 from .simulation import FEMSimulation
-from .simulation import SimulationDiverged as FEMDiverged
 
 __all__ = ["FEMRobot"]
 
@@ -52,12 +52,11 @@ __all__ = ["FEMRobot"]
 class FEMRobot:
     """A design's faithful FEM model in its scene (see the module docstring).
 
-    Command layout: one stroke per cable (m, ``design.cables`` order), then the base
-    position (m); targets are clipped to [−stroke_max, stroke_max] and the base range.
-    A positive stroke s pulls the cable in (ℓ(x) ≤ ℓ₀ − s); a negative one pays it out:
-    the cable may lengthen by |s| before it pulls — what an antagonist needs while the
-    body bends away from it (the shared configuration command,
-    ``Task.configuration_command``). The FEM env's own action maps to [0, stroke_max].
+    Its command is a cable-driven FEM's actuation, cable strokes then the base position
+    (layout: :class:`~softproxy_bench.simulation.Simulation`). A negative stroke, paying a
+    cable out, is what an antagonist needs while the body bends away from it (the shared
+    configuration command, ``Task.configuration_command``); the FEM env's own action
+    maps to [0, stroke_max].
 
     Args:
         design: the robot; ``design.body`` gives the meshed geometry.
@@ -153,9 +152,11 @@ class FEMRobot:
         boundary = np.unique(self.mesh.boundary_faces())
         self._contact_nodes = boundary[~fixed[boundary]]
         self.bodies = {obj.name: RigidBody(obj, np.asarray(scene.gravity)) for obj in scene.objects}
-        self._rate = np.array([c.rate for c in design.cables] + [design.base.rate])
-        self._low = np.array([-c.stroke_max for c in design.cables] + [design.base.range[0]])
-        self._high = np.array([c.stroke_max for c in design.cables] + [design.base.range[1]])
+        self._ramp = CommandRamp(
+            low=np.array([-c.stroke_max for c in design.cables] + [design.base.range[0]]),
+            high=np.array([c.stroke_max for c in design.cables] + [design.base.range[1]]),
+            rate=np.array([c.rate for c in design.cables] + [design.base.rate]),
+        )
         self.margin, self.pgs_tol, self.passes = contact_margin, pgs_tol, passes
         self.reset()
 
@@ -173,17 +174,14 @@ class FEMRobot:
         self._time = 0.0
         for body in self.bodies.values():
             body.reset()
-        self._commanded = np.clip(np.zeros(len(self._rate)), self._low, self._high)
+        self._commanded = self._ramp.rest()
         self._target = self._commanded.copy()
         self.cable_tensions = np.zeros(len(self.cables))
         self.last_solve = None
         self._warm_start: dict = {}
 
     def actuate(self, command: np.ndarray) -> None:
-        command = np.asarray(command, dtype=float)
-        if command.shape != self._target.shape:
-            raise ValueError(f"command must have shape {self._target.shape}, got {command.shape}")
-        self._target = np.clip(command, self._low, self._high)
+        self._target = self._ramp.clip(command)
 
     @property
     def actuation(self) -> np.ndarray:
@@ -201,11 +199,8 @@ class FEMRobot:
         return np.array([c.rest_length - c.length(x) for c in self.cables])
 
     def step(self, n: int = 1) -> None:
-        try:
-            for _ in range(n):
-                self._substep()
-        except FEMDiverged as err:
-            raise SimulationDiverged(str(err)) from err
+        for _ in range(n):
+            self._substep()
 
     def _gather(
         self, x: np.ndarray, v: np.ndarray, motions: list, every_cable: bool = False
@@ -264,10 +259,7 @@ class FEMRobot:
             problems.append(problem)
             return np.clip(solve(problem), *problem.displacement_bounds.T)
 
-        try:
-            self._substep(strokes)
-        except FEMDiverged as err:
-            raise SimulationDiverged(str(err)) from err
+        self._substep(strokes)
         return problems[0]
 
     def _inverse_problem(self, system, x: np.ndarray, v: np.ndarray, motions) -> InverseProblem:
@@ -311,13 +303,7 @@ class FEMRobot:
         W_aa, Y_a = compliance(system, cable_rows, [], [])
         effectors = self._state_map.matrix(self.mesh.n_nodes)[:, system.free_dofs]
         strokes = self._commanded[:n_cables]
-        window = np.stack(
-            [
-                np.maximum(self._low[:n_cables], strokes - self._rate[:n_cables] * h),
-                np.minimum(self._high[:n_cables], strokes + self._rate[:n_cables] * h),
-            ],
-            axis=1,
-        )
+        window = self._ramp.window(self._commanded, h)[:n_cables]
         # A cable row's value is ℓ₀ − s − ℓ: its displacement (shortening ℓ₀ − ℓ) is s plus it.
         free = strokes + np.asarray(cable_rows.free_values)
         effort_low = -held[cable]
@@ -333,7 +319,7 @@ class FEMRobot:
 
     def _substep(self, inverse: Callable | None = None) -> None:
         h = self.dt
-        self._commanded += np.clip(self._target - self._commanded, -self._rate * h, self._rate * h)
+        self._commanded = self._ramp.ramp(self._commanded, self._target, 1, h)[0]
         offset = self._commanded[-1] * np.asarray(self.design.base.axis, dtype=float)
         self.fem.set_fixed_positions(self._base_rest + offset)
         system = self.fem.prepare_step()

@@ -44,6 +44,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from softproxy_bench.design import Material
+from softproxy_bench.simulation import SimulationDiverged
 
 from .elasticity import Corotational, ElasticState, StiffnessAssembler
 from .linsolve import LinearSolver, make_solver
@@ -52,13 +53,6 @@ from .quadratic import QuadraticCorotational, QuadraticStiffnessAssembler
 from .quadratic_mesh import QuadraticTetMesh
 
 __all__ = ["FEMSimulation", "SimulationDiverged", "StepSystem"]
-
-
-class SimulationDiverged(RuntimeError):
-    """The simulation blew up: a non-finite quantity, an exploded strain, or a failed solve.
-
-    The simulation keeps its last good state when this is raised.
-    """
 
 
 @dataclass(frozen=True)
@@ -131,7 +125,9 @@ class StepSystem:
             solved[:, long] = self.solver.solve(H[np.flatnonzero(long)].T.toarray())
         return solved
 
-    def compliance(self, jacobian: np.ndarray | sp.sparray) -> np.ndarray:
+    def compliance(
+        self, jacobian: np.ndarray | sp.sparray, response: np.ndarray | None = None
+    ) -> np.ndarray:
         """W = H A⁻¹ Hᵀ, s/kg, for constraint rows H.
 
         A constraint impulse λ (m,) N·s applied as p = Hᵀ λ changes the constrained
@@ -139,16 +135,21 @@ class StepSystem:
 
         Args:
             jacobian: (m, 3N) H, dense or sparse.
+            response: (n_free, m) Y = A⁻¹ Hᵀ of these rows (:meth:`response`) where the
+                caller has it already; solved here otherwise.
 
         Returns:
             (m, m) symmetric positive semi-definite matrix.
         """
         H = sp.csr_array(jacobian)[:, self.free_dofs]
-        return np.asarray(H @ self.response(jacobian))
+        return np.asarray(H @ (self.response(jacobian) if response is None else response))
 
 
 class FEMSimulation:
     """A corotational FEM body under gravity, with fixed (optionally driven) nodes.
+
+    When it blows up (a non-finite quantity, an exploded strain, a failed solve) it raises
+    :class:`~softproxy_bench.simulation.SimulationDiverged` and keeps its last good state.
 
     Args:
         mesh: the rest mesh: linear tets (:class:`TetMesh`) or quadratic ones

@@ -4,11 +4,11 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
 
 - Each beam is a chain of ``n_segments`` rigid capsule bodies; every segment hangs from
   its start frame by two hinges (bending toward the frame's local +y and +z).
-- Hinge stiffness is the Euler–Bernoulli bending stiffness lumped at the joint:
-  k = E·I/ℓ inside a beam, 2·E·I/ℓ at a clamped root (it carries half a segment) and the
-  series value of two half segments where a child beam meets its parent. Damping is
-  ``damping_time · k`` (a time constant, s), integrated implicitly (``implicitfast``);
-  stable while dt < 2 · ``damping_time`` (:meth:`MujocoProxy.max_dt`).
+- Hinge stiffness, damping and pre-curvature follow the proxies' shared rule
+  (:mod:`softproxy_bench.hinges`: the Euler–Bernoulli bending stiffness lumped at the
+  joint). The damping, ``damping_time · k`` (a time constant, s), is integrated
+  implicitly (``implicitfast``); stable while dt < 2 · ``damping_time``
+  (:meth:`MujocoProxy.max_dt`).
 - Pre-curvature is exact: the spring law is linear in (θ − θ_rest), so a rest curvature κ
   equals a joint torque k·κ·ℓ = E·I·κ. One ``motor`` per bending DoF acts on a fixed
   tendon over that beam's hinges with gear E·I, so ``ctrl`` is the curvature in 1/m. With
@@ -40,6 +40,7 @@ import mujoco
 import numpy as np
 
 from softproxy_bench.design import Beam, BendingDoF, RobotDesign, Scene
+from softproxy_bench.hinges import segment_hinges
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order
 
@@ -90,41 +91,6 @@ def _gear(beam: Beam, dof: BendingDoF, rotation: np.ndarray) -> float:
     ei_y, ei_z = beam.bending_stiffnesses
     toward = np.asarray(dof.toward, dtype=float)
     return ei_y * float(toward @ rotation[:, 1]) ** 2 + ei_z * float(toward @ rotation[:, 2]) ** 2
-
-
-def _joints(beam, rotation, ds, shares, clamped=False, series=None):
-    """The two bending hinges at the start of one of ``beam``'s segments.
-
-    Each hinge's stiffness is the lumped E·I/ℓ (2·E·I/ℓ where the segment is clamped, the
-    series value of two half segments where ``series`` = (parent, ℓ_p, rotation) meets
-    it). Its rest angle is Σ κ·w·(n · a) over ``shares`` (owner, w m, owner's rest
-    frame): n = t × toward is the owner's bending axis and a the hinge's,
-    both in world; the tendon coefficient k·w·(n · a)/gear turns the motor's ctrl κ into
-    exactly that spring offset.
-
-    Returns:
-        [(name, local hinge axis, stiffness N·m/rad, [(owner, dof index, coef)])].
-    """
-    out = []
-    for name, local_axis, world_axis, ei in (
-        ("y", [0.0, 0.0, 1.0], rotation[:, 2], beam.bending_stiffnesses[0]),
-        ("z", [0.0, -1.0, 0.0], -rotation[:, 1], beam.bending_stiffnesses[1]),
-    ):
-        if series is not None:
-            parent, dsp, parent_rotation = series
-            eip = parent.stiffness_about(parent_rotation, world_axis)
-            k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
-        else:
-            k = (2.0 if clamped else 1.0) * ei / ds
-        wraps = []
-        for owner, weight, owner_rotation in shares:
-            for d, dof in enumerate(owner.dofs):
-                n = np.cross(owner_rotation[:, 0], np.asarray(dof.toward, dtype=float))
-                coef = k * weight * float(n @ world_axis) / _gear(owner, dof, owner_rotation)
-                if abs(coef) > 1e-12:
-                    wraps.append((owner, d, coef))
-        out.append((name, local_axis, k, wraps))
-    return out
 
 
 def _add_floor(world: mujoco.MjsBody, design: RobotDesign, scene: Scene) -> mujoco.MjsGeom | None:
@@ -238,12 +204,12 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     tip_children = {beam.parent for beam in design.beams if not beam.from_start}
     first_body: dict[str, mujoco.MjsBody] = {}
     tip_body: dict[str, mujoco.MjsBody] = {}
-    # Per bending DoF: list of (joint name, coefficient) for its tendon.
+    # Per bending DoF: its motor's gear, and (joint name, coefficient) for its tendon.
+    gears = [
+        _gear(beam, dof, skeleton.rotations[skeleton.beam_frames[index[beam.name]][0]])
+        for beam, dof in design.bending_dofs
+    ]
     tendons: list[list[tuple[str, float]]] = [[] for _ in design.bending_dofs]
-    dof_index = {}
-    for beam in design.beams:
-        for d in range(len(beam.dofs)):
-            dof_index[beam.name, d] = len(dof_index)
     body = root  # the body the next segment of a beam hangs from (its previous one)
     for b, beam in enumerate(design.beams):
         frames = skeleton.beam_frames[b]
@@ -255,17 +221,13 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         if parent is not None:
             parent_rotation = skeleton.rotations[skeleton.beam_frames[index[parent.name]][0]]
         for i in range(beam.n_segments):
-            joints: list[tuple[float, float, list]] | None = None
             if i > 0:
                 parent_body, pos, quat = body, [ds, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
-                joints = _joints(beam, rotation, ds, [(beam, ds, rotation)])
             elif parent is None:
                 pos = skeleton.positions[frames[0]] - (
                     skeleton.positions[0] if design.base is not None else 0.0
                 )
                 parent_body, quat = root, _quat_from_matrix(rotation)
-                if not design.floating:
-                    joints = _joints(beam, rotation, ds, [(beam, ds / 2, rotation)], clamped=True)
             else:
                 dsp = parent.length / parent.n_segments
                 if beam.from_start:
@@ -273,35 +235,26 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
                 else:
                     parent_body, pos = tip_body[parent.name], [dsp, 0.0, 0.0]
                 quat = _quat_from_matrix(parent_rotation.T @ rotation)
-                if abs(abs(parent_rotation[:, 0] @ rotation[:, 0]) - 1.0) < 1e-9:
-                    # In line with the parent: two half segments in series, and half of
-                    # each one's pre-curvature (the parent's counted backward from its
-                    # start when this beam leaves from there).
-                    sign = -1.0 if beam.from_start else 1.0
-                    shares = [(parent, sign * dsp / 2, parent_rotation), (beam, ds / 2, rotation)]
-                    joints = _joints(
-                        beam, rotation, ds, shares, series=(parent, dsp, parent_rotation)
-                    )
-                else:
-                    # A kink (a connector, a splayed leg): the parent is taken as rigid
-                    # where this beam leaves it, which is then clamped there.
-                    joints = _joints(beam, rotation, ds, [(beam, ds / 2, rotation)], clamped=True)
             body = parent_body.add_body(name=f"{beam.name}_{i}", pos=pos, quat=quat)
             if i == 0:
                 first_body[beam.name] = body
                 if parent is None and design.floating:
                     body.add_freejoint(name=beam.name)
-            for axis_name, hinge_axis, k, wraps in (joints or [])[:: hinge_order(i)]:
-                joint_name = f"{beam.name}_{i}_{axis_name}"
+            for hinge in segment_hinges(design, skeleton, b, i)[:: hinge_order(i)]:
+                joint_name = f"{beam.name}_{i}_{hinge.name}"
                 joint = body.add_joint(
-                    name=joint_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=hinge_axis
+                    name=joint_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=hinge.axis
                 )
-                joint.stiffness[0] = k
-                joint.damping[0] = beam.damping_time * k
+                joint.stiffness[0] = hinge.stiffness
+                joint.damping[0] = hinge.damping
                 # The implicit damping as inertia the contacts meet (module docstring).
-                joint.armature = beam.damping_time * k * dt
-                for owner, d, coef in wraps:
-                    tendons[dof_index[owner.name, d]].append((joint_name, coef))
+                joint.armature = hinge.damping * dt
+                # Through the tendon the motor's torque gear·κ reaches the joint as drive·κ,
+                # the spring's pre-curvature torque k·θ_rest.
+                for d, (drive, gear) in enumerate(zip(hinge.drive, gears, strict=True)):
+                    coef = float(drive / gear)
+                    if abs(coef) > 1e-12:
+                        tendons[d].append((joint_name, coef))
             radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
                 beam.n_segments
             )
@@ -343,8 +296,8 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     _add_contact_pairs(
         spec, floor, objects, capsules, spheres, impedance, design.friction_with_objects
     )
-    for (beam, dof), wraps, n in zip(
-        design.bending_dofs, tendons, range(len(tendons)), strict=True
+    for (_, dof), wraps, gear, n in zip(
+        design.bending_dofs, tendons, gears, range(len(tendons)), strict=True
     ):
         tendon = spec.add_tendon(name=f"bend_{n}")
         for joint_name, coef in wraps:
@@ -352,9 +305,7 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         actuator = spec.add_actuator(name=f"bend_{n}", target=f"bend_{n}")
         actuator.trntype = mujoco.mjtTrn.mjTRN_TENDON
         actuator.set_to_motor()
-        actuator.gear[0] = _gear(
-            beam, dof, skeleton.rotations[skeleton.beam_frames[index[beam.name]][0]]
-        )
+        actuator.gear[0] = gear
         actuator.ctrllimited = True
         actuator.ctrlrange = [-dof.curvature_max, dof.curvature_max]
     if design.base is not None:
@@ -368,11 +319,8 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
 
 
 class MujocoProxy(SkinnedProxy):
-    """Simulation of a design's beam proxy on MuJoCo (see the module docstring).
-
-    Command layout: pre-curvature of each bending DoF (1/m, ``design.bending_dofs``
-    order), then the base position (m). Targets are clipped to their ranges and reached
-    at the design's rate limits.
+    """Simulation of a design's beam proxy on MuJoCo (see the module docstring); its
+    command is a proxy's configuration (:class:`~softproxy_bench.simulation.Simulation`).
     """
 
     fidelity = "proxy"
@@ -492,7 +440,7 @@ class MujocoProxy(SkinnedProxy):
         rows = np.empty((n + 1, self.model.nu))
         size = len(self._commanded)
         rows[0, :size] = self._commanded
-        self._ramp(n, dt, out=rows[1:, :size])
+        self._ramp.ramp(self._commanded, self._target, n, dt, out=rows[1:, :size])
         if self.design.base is not None:
             velocity = rows[1:, -1]
             np.subtract(rows[1:, size - 1], rows[:-1, size - 1], out=velocity)

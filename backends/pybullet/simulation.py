@@ -10,13 +10,9 @@ clients, so two proxies in one process never share state):
   multibody's free base instead (no hinges). Child beams hang from their parent's tip
   or (``from_start``) its first segment. pybullet orders the links depth first: the
   builder maps its own order onto pybullet's. A multibody does not collide with itself.
-- Joint stiffness and pre-curvature by MuJoCo's rules (:func:`_hinges`): k = E·I/ℓ
-  inside a beam with the E·I about that hinge's axis (rectangular sections: two), 2·E·I/ℓ
-  at a clamped root or a kinked junction (the child clamped there), the series value
-  at an in-line junction; damping ``damping_time · k``; the pre-curvature torque per
-  unit curvature k·w·(n · a) over the shares of each beam (n = t × toward, a the hinge's
-  world axis), as MuJoCo's tendon coefficients. The base follows the rate-limited ramp
-  with the same servo (``base_kp``, ``base_kv``, velocity feed-forward).
+- Joint stiffness, damping and pre-curvature torques by the proxies' shared rule, as on
+  MuJoCo (:func:`softproxy_bench.hinges.segment_hinges`). The base follows the
+  rate-limited ramp with the same servo (``base_kp``, ``base_kv``, velocity feed-forward).
 - Contact geometry as MuJoCo's for a floating design: the floor meets one sphere per
   frame (at each segment's start, at a free tip's end), solved with the springs (below);
   objects meet the capsules through pybullet. The Trunk's capsules meet floor and objects
@@ -112,8 +108,10 @@ from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.optimize import nnls as _nnls
 
 from softproxy_bench.design import RobotDesign, Scene
+from softproxy_bench.hinges import segment_hinges
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order, orthonormal_frame
+from softproxy_bench.vectors import cross
 
 
 @contextlib.contextmanager
@@ -282,13 +280,6 @@ def time_step_limit(
     return min(limits)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross products over the last axis, broadcast (``np.cross`` without its overhead)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def _capsule_inertia(mass: float, radius: float, length: float) -> tuple[float, float, float]:
     """Principal inertia (axial, transverse, transverse) of a solid capsule about its
     centre, kg·m²; ``length`` is the cylinder's (between the sphere centres)."""
@@ -337,73 +328,6 @@ def _matrices(quats: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )
-
-
-@dataclass(frozen=True)
-class _Hinge:
-    """One bending joint: local axis, stiffness k (N·m/rad) and its pre-curvature torque
-    per unit curvature of each bending DoF, (n_bend,) N·m²."""
-
-    axis: tuple[float, float, float]
-    stiffness: float
-    gear: np.ndarray
-
-
-def _hinges(design: RobotDesign, skeleton: Skeleton, b: int, i: int) -> list[_Hinge]:
-    """The two hinges at the start of segment ``i`` of beam ``b`` (none on a floating
-    root's first segment), by MuJoCo's rules (``backends/mujoco/simulation.py``).
-
-    Stiffness E·I/ℓ inside a beam (the E·I about that hinge's axis), 2·E·I/ℓ where the
-    segment is clamped (a root; a child leaving its parent at a kink, the parent taken
-    as rigid there), the series value of two half segments where an in-line child meets
-    its parent. The torque per unit pre-curvature is Σ k·w·(n · a) over the shares
-    (owner beam, w m): n = t × toward the owner's world bending axis, a the hinge's;
-    a share of the parent is counted backward when the child leaves from its start.
-    """
-    beams = design.beams
-    beam = beams[b]
-    rotation = skeleton.rotations[skeleton.beam_frames[b][0]]
-    ds = beam.length / beam.n_segments
-    parent = None if beam.parent is None else next(x for x in beams if x.name == beam.parent)
-    series = None
-    if i > 0:
-        shares, clamped = [(beam, ds)], False
-    elif parent is None:
-        if design.floating:
-            return []
-        shares, clamped = [(beam, ds / 2)], True
-    else:
-        parent_rotation = skeleton.rotations[skeleton.beam_frames[beams.index(parent)][0]]
-        if abs(abs(parent_rotation[:, 0] @ rotation[:, 0]) - 1.0) < 1e-9:
-            sign = -1.0 if beam.from_start else 1.0
-            dsp = parent.length / parent.n_segments
-            shares, clamped = [(parent, sign * dsp / 2), (beam, ds / 2)], False
-            series = (parent, dsp, parent_rotation)
-        else:
-            shares, clamped = [(beam, ds / 2)], True
-    dof_index = {}
-    for owner in beams:
-        for d in range(len(owner.dofs)):
-            dof_index[owner.name, d] = len(dof_index)
-    hinges = []
-    for local_axis, world_axis, ei in (
-        ((0.0, 0.0, 1.0), rotation[:, 2], beam.bending_stiffnesses[0]),
-        ((0.0, -1.0, 0.0), -rotation[:, 1], beam.bending_stiffnesses[1]),
-    ):
-        if series is not None:
-            parent, dsp, parent_rotation = series
-            eip = parent.stiffness_about(parent_rotation, world_axis)
-            k = 1.0 / (dsp / (2 * eip) + ds / (2 * ei))
-        else:
-            k = (2.0 if clamped else 1.0) * ei / ds
-        gear = np.zeros(len(dof_index))
-        for owner, weight in shares:
-            owner_rotation = skeleton.rotations[skeleton.beam_frames[beams.index(owner)][0]]
-            for d, dof in enumerate(owner.dofs):
-                n = np.cross(owner_rotation[:, 0], np.asarray(dof.toward, dtype=float))
-                gear[dof_index[owner.name, d]] += k * weight * float(n @ world_axis)
-        hinges.append(_Hinge(local_axis, k, gear))
-    return hinges
 
 
 @dataclass
@@ -603,7 +527,7 @@ def build(
                     dsp = parent_beam.length / parent_beam.n_segments
                     parent_link, position = tip_link[parent_beam.name], [dsp, 0.0, 0.0]
                 orientation = _quat_xyzw(parent_rotation.T @ rotation)
-            hinges = _hinges(design, skeleton, b, i)[:: hinge_order(i)]
+            hinges = segment_hinges(design, skeleton, b, i)[:: hinge_order(i)]
             radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
                 beam.n_segments
             )
@@ -670,8 +594,8 @@ def build(
                     )
                     position, orientation = [0.0, 0.0, 0.0], identity
                     stiffness.append(hinge.stiffness)
-                    damping.append(beam.damping_time * hinge.stiffness)
-                    gear.append(hinge.gear)
+                    damping.append(hinge.damping)
+                    gear.append(hinge.drive)
             if free_tip:
                 sphere(link, radius, (end, 0.0, 0.0))
             if i == 0:
@@ -790,11 +714,8 @@ def build(
 
 
 class PybulletProxy(SkinnedProxy):
-    """Simulation of a design's beam proxy on pybullet (see the module docstring).
-
-    Command layout: pre-curvature of each bending DoF (1/m, ``design.bending_dofs``
-    order), then the base position (m). Targets are clipped to their ranges and reached
-    at the design's rate limits.
+    """Simulation of a design's beam proxy on pybullet (see the module docstring); its
+    command is a proxy's configuration (:class:`~softproxy_bench.simulation.Simulation`).
 
     Args:
         design, scene: what to build.
@@ -941,7 +862,7 @@ class PybulletProxy(SkinnedProxy):
     def step(self, n: int = 1) -> None:
         self._require_open()
         dt = self._dt
-        commanded = self._ramp(n, dt)
+        commanded = self._ramp.ramp(self._commanded, self._target, n, dt)
         # Per step: the pre-curvature torques, and the base reference position and velocity.
         model = self._model
         drive = commanded[:, : self._n_bend] @ model.gear.T  # (n, joints)
@@ -1094,9 +1015,9 @@ class PybulletProxy(SkinnedProxy):
         # the joints that move each point.
         n_s = len(points)
         jac = np.empty((n_s, 3, self._n))
-        jac[:, :, 0:3] = _cross(rotation.T[None], (points - com)[:, None]).transpose(0, 2, 1)
+        jac[:, :, 0:3] = cross(rotation.T[None], (points - com)[:, None]).transpose(0, 2, 1)
         jac[:, :, 3:6] = rotation
-        joint = _cross(axes[None], points[:, None] - origins[None])
+        joint = cross(axes[None], points[:, None] - origins[None])
         jac[:, :, 6:] = (joint * model.sphere_moves[:, :, None]).transpose(0, 2, 1)
         return points, gaps, self._basis @ jac
 
