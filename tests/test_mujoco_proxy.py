@@ -110,14 +110,15 @@ def test_cube_rests_without_contact():
 
 
 def test_time_step_beyond_the_damping_limit_is_refused():
-    """An overdamped hinge overshoots beyond dt = 2τ: such a dt is refused, naming the limit."""
+    """An overdamped hinge swings across its rest angle without decay at dt = 2τ and grows
+    beyond: the limit keeps a margin (1.9τ), and dt = 2τ itself is refused, naming it."""
     design = trunk_design()
     beams = tuple(dataclasses.replace(b, damping_time=0.01) for b in design.beams)
     design = dataclasses.replace(design, beams=beams)
-    assert MujocoProxy.max_dt(design, trunk_scene()) == pytest.approx(0.02)
-    MujocoProxy(design, trunk_scene(), dt=0.02)
-    with pytest.raises(ValueError, match=r"dt = 0.03 s exceeds .* 0.02 s: twice the shortest"):
-        MujocoProxy(design, trunk_scene(), dt=0.03)
+    assert MujocoProxy.max_dt(design, trunk_scene()) == pytest.approx(0.019)
+    MujocoProxy(design, trunk_scene(), dt=0.019)
+    with pytest.raises(ValueError, match=r"dt = 0.02 s exceeds .* 0.019 s: 1.9 times the shortest"):
+        MujocoProxy(design, trunk_scene(), dt=0.02)
     with pytest.raises(ValueError, match="finite time step"):
         MujocoProxy(trunk_design(), trunk_scene(), dt=float("nan"))
 

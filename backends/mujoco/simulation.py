@@ -318,6 +318,11 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     return spec
 
 
+# The largest time step in hinge damping times τ: 2τ is the stability bound of the
+# explicitly integrated spring relaxation (see MujocoProxy.time_step_limit).
+DAMPING_STEP_LIMIT = 1.9
+
+
 class MujocoProxy(SkinnedProxy):
     """Simulation of a design's beam proxy on MuJoCo (see the module docstring); its
     command is a proxy's configuration (:class:`~softproxy_bench.simulation.Simulation`).
@@ -334,9 +339,10 @@ class MujocoProxy(SkinnedProxy):
     def time_step_limit(design: RobotDesign, scene: Scene) -> tuple[float, str]:
         """The largest time step, s, and what sets it: the tighter of
 
-        - twice the shortest hinge damping time τ: an overdamped hinge relaxes toward its
-          rest angle by dt/τ of the gap per step with its damping alone; beyond dt = 2τ
-          it overshoots by more than the gap and grows;
+        - 1.9 times the shortest hinge damping time τ: an overdamped hinge relaxes toward
+          its rest angle by dt/τ of the gap per step with its damping alone, so at dt = 2τ
+          it swings across the gap forever and beyond it grows; at 1.9τ a step leaves 0.9
+          of the gap, which decays;
         - on a floor, the step at which a soft contact's resting sink under gravity g,
           (1 − d)·d·g·(ζ·τ_c)², reaches the smallest frame radius (the neutral fibre at the
           floor), with each pair's impedance d, damping ratio ζ and time constant
@@ -345,8 +351,9 @@ class MujocoProxy(SkinnedProxy):
         """
         limits = [
             (
-                2.0 * min(beam.damping_time for beam in design.beams),
-                "twice the shortest hinge damping time τ",
+                DAMPING_STEP_LIMIT * min(beam.damping_time for beam in design.beams),
+                f"{DAMPING_STEP_LIMIT} times the shortest hinge damping time τ (2τ is where "
+                "a hinge's relaxation stops decaying)",
             )
         ]
         g = float(np.linalg.norm(scene.gravity))
