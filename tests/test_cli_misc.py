@@ -13,7 +13,7 @@ from importlib import metadata, resources
 import gymnasium as gym
 import numpy as np
 import pytest
-from softproxy_bench.backends.pybullet import simulation as pybullet_sim
+from softproxy_bench.backends.pybullet import builder as pybullet_builder
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
 from softproxy_bench import cli, evaluation, registry
@@ -61,7 +61,7 @@ def _fd_identity(fd: int) -> tuple[int, int]:
 
 def test_quiet_silences_c_output_and_restores_it_when_the_import_fails(capfd):
     before = _fd_identity(1), _fd_identity(2)
-    with pytest.raises(ImportError), pybullet_sim._quiet(1, 2):
+    with pytest.raises(ImportError), pybullet_builder._quiet(1, 2):
         os.write(1, b"hidden out\n")
         os.write(2, b"hidden err\n")
         import not_a_module_softproxy  # noqa: F401  (a failing import still raises)
