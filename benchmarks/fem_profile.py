@@ -26,12 +26,12 @@ import softproxy_bench  # noqa: F401
 
 # (label, module file, function): the phases of FEMRobot._substep.
 PHASES = (
-    ("assemble + factor + free motion", "simulation.py", "prepare_step"),
-    ("gather constraint rows", "robot.py", "_gather"),
-    ("compliance W = h H A⁻¹ Hᵀ", "contact.py", "compliance"),
-    ("… of which responses A⁻¹ Hᵀ (cached per contact DOF)", "simulation.py", "response"),
-    ("projected Gauss–Seidel", "contact.py", "solve_pgs"),
-    ("commit", "simulation.py", "finish_step"),
+    ("assemble + factor + free motion", "fem/integrator.py", "prepare_step"),
+    ("gather constraint rows", "fem/cable_robot.py", "_gather"),
+    ("compliance W = h H A⁻¹ Hᵀ", "fem/pgs_constraints.py", "compliance"),
+    ("… of which responses A⁻¹ Hᵀ (cached per contact DOF)", "fem/integrator.py", "response"),
+    ("projected Gauss–Seidel", "fem/pgs_constraints.py", "solve_pgs"),
+    ("commit", "fem/integrator.py", "finish_step"),
 )
 
 
@@ -74,7 +74,7 @@ def main() -> None:
     run("Trunk-FEM-v0", args.dt, args.steps, profile)
     stats = pstats.Stats(profile).stats
     substeps = args.steps * round(0.3 / args.dt)
-    total = cumulative(stats, "robot.py", "_substep")
+    total = cumulative(stats, "fem/cable_robot.py", "_substep")
     print(f"| model | RTF at dt = {args.dt} s |\n|---|---|")
     print(f"| Trunk-FEM-v0 (fem) | {fem_rtf:.3g} |\n| Trunk-Proxy-v0 (mujoco) | {proxy_rtf:.3g} |")
     print(f"| proxy / FEM | {proxy_rtf / fem_rtf:.0f}× |\n")

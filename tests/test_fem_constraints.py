@@ -7,14 +7,14 @@ import dataclasses
 import numpy as np
 import pytest
 from softproxy_bench.backends.fem import FEMSimulation, Material, TetMesh
-from softproxy_bench.backends.fem.contact import (
+from softproxy_bench.backends.fem.cable_robot import FEMRobot
+from softproxy_bench.backends.fem.ipc_floor import FloorContact
+from softproxy_bench.backends.fem.linsolve import make_solver
+from softproxy_bench.backends.fem.pgs_constraints import (
     ConstraintSet,
     add_floor_contacts,
     solve_constraints,
 )
-from softproxy_bench.backends.fem.floor_contact import FloorContact
-from softproxy_bench.backends.fem.linsolve import make_solver
-from softproxy_bench.backends.fem.robot import FEMRobot
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
 from softproxy_bench.design import Floor

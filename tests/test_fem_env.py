@@ -49,7 +49,7 @@ def test_absurd_material_is_detected_and_truncates():
 
 
 def test_fem_core_raises_a_clear_error_on_divergence():
-    from softproxy_bench.backends.fem.robot import FEMRobot
+    from softproxy_bench.backends.fem.cable_robot import FEMRobot
 
     from softproxy_bench.simulation import SimulationDiverged
 

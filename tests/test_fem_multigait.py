@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
+from softproxy_bench.backends.fem.pneumatic_robot import PneumaticRobot
 from softproxy_bench.tasks.multigait import GAIT, WalkForward
 
 RESOLUTION = 0.5  # 1 872 nodes: the physics asserted here does not need the fine mesh

@@ -7,8 +7,8 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 import pytest
-from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
-from softproxy_bench.backends.fem.robot import FEMRobot
+from softproxy_bench.backends.fem.cable_robot import FEMRobot
+from softproxy_bench.backends.fem.pneumatic_robot import PneumaticRobot
 from softproxy_bench.tasks.multigait import multigait_design, multigait_scene
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 

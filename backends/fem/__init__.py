@@ -13,11 +13,11 @@ Quadratic (10-node) tets: ``mesh = QuadraticTetMesh(TetMesh.box(...))``, the res
 from softproxy_bench.design import Material
 
 from .elasticity import Corotational, ElasticState, StiffnessAssembler, polar_rotations
+from .integrator import FEMSimulation, SimulationDiverged, StepSystem
 from .linsolve import LinearSolver, available_solvers, default_solver, make_solver
 from .mesh import TetMesh
 from .quadratic import QuadraticCorotational, QuadraticStiffnessAssembler
 from .quadratic_mesh import QuadraticTetMesh
-from .simulation import FEMSimulation, SimulationDiverged, StepSystem
 
 __all__ = [
     "Corotational",

@@ -6,27 +6,31 @@ from typing import Any
 
 from softproxy_bench.design import RobotDesign, Scene
 
-from .pneumatic import PneumaticRobot
-from .robot import FEMRobot
+from .cable_robot import FEMRobot
+from .pneumatic_robot import PneumaticRobot
 
 __all__ = ["FEMBackend"]
 
-# Which FEM model builds which design, in order of preference.
-_MODELS = (FEMRobot, PneumaticRobot)
+# Which FEM model builds which design, in order of preference, and the body it takes
+# (each model's ``supports`` decides; the words are for the error).
+_MODELS = (
+    (FEMRobot, "a TaperedCylinderBody (cables)"),
+    (PneumaticRobot, "a floating SlabBody (cavities)"),
+)
 
 
 class FEMBackend:
-    """Builds the faithful FEM model of a design: :class:`.robot.FEMRobot` for a cable-driven
-    tapered cylinder (the Trunk), :class:`.pneumatic.PneumaticRobot` for a floating slab body
-    with cavities (the Multigait). Keywords go to that model's constructor (``resolution``,
-    ``solver``, ``rayleigh``, …; see each one's docstring)."""
+    """Builds the faithful FEM model of a design: :class:`.cable_robot.FEMRobot` for a
+    cable-driven tapered cylinder (the Trunk), :class:`.pneumatic_robot.PneumaticRobot` for a
+    floating slab body with cavities (the Multigait). Keywords go to that model's constructor
+    (``resolution``, ``solver``, ``rayleigh``, …; see each one's docstring)."""
 
     fidelity = "fem"
 
     @staticmethod
     def supports(design: RobotDesign) -> bool:
         """Whether one of the FEM models meshes the design's body."""
-        return any(model.supports(design) for model in _MODELS)
+        return any(model.supports(design) for model, _ in _MODELS)
 
     @staticmethod
     def supports_inverse(design: RobotDesign) -> bool:
@@ -44,10 +48,12 @@ class FEMBackend:
 
 def _model(design: RobotDesign) -> type:
     """The FEM model class that meshes ``design``."""
-    for model in _MODELS:
+    for model, _ in _MODELS:
         if model.supports(design):
             return model
+    takes = "; ".join(f"{model.__name__} takes {body}" for model, body in _MODELS)
+    floating = "floating" if design.floating else "clamped"
     raise ValueError(
-        f"design {design.name!r}: the FEM backend meshes a TaperedCylinderBody (cables) "
-        f"or a floating SlabBody (cavities), got {type(design.body).__name__}"
+        f"design {design.name!r}: no FEM model meshes it ({takes}), "
+        f"got a {floating} {type(design.body).__name__}"
     )

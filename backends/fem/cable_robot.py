@@ -1,4 +1,5 @@
-"""The FEM backend as a Simulation plugin: a robot design's body, cables, base and scene.
+"""A cable-driven robot (the Trunk) on the FEM backend, as a Simulation: a tapered-cylinder
+body, its cables, base and scene (:mod:`.backend`, the plugin, builds it).
 
 Each step of dt:
 
@@ -10,7 +11,7 @@ Each step of dt:
    ℓ(x) ≤ ℓ₀ − s), contacts of surface nodes with the floor and with the objects, and of
    the objects' corners with the floor, each with Coulomb friction — and solved exactly in
    constraint space by projected Gauss–Seidel on W = h (G A⁻¹ Gᵀ + G_r M⁻¹ G_rᵀ)
-   (:mod:`.contact`; no penalty stiffness);
+   (:mod:`.pgs_constraints`; no penalty stiffness);
 4. the impulses are applied to the FEM and the objects, and the step is committed.
 
 Contacts are node-based: a surface node against the floor plane or a box's faces, a box
@@ -31,7 +32,10 @@ from softproxy_bench.ramp import CommandRamp
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cables import EmbeddedCable
-from .contact import (
+from .embedding import design_embeddings
+from .integrator import FEMSimulation
+from .mesh import TetMesh
+from .pgs_constraints import (
     ConstraintSet,
     add_body_floor_contacts,
     add_floor_contacts,
@@ -41,10 +45,7 @@ from .contact import (
     solve_constraints,
     solve_pgs,
 )
-from .embedding import design_embeddings
-from .mesh import TetMesh
 from .rigid import RigidBody
-from .simulation import FEMSimulation
 
 __all__ = ["FEMRobot"]
 

@@ -31,8 +31,8 @@ import scipy.sparse as sp
 from softproxy_bench.design import Floor
 from softproxy_bench.vectors import cross
 
+from .integrator import StepSystem
 from .rigid import RigidBody, quat_to_matrix
-from .simulation import StepSystem
 
 # A rigid body's free motion: (velocity, angular velocity, position, quaternion).
 Motion = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]

@@ -1,4 +1,5 @@
-"""A pneumatic slab robot (the Multigait) on the FEM backend, as a Simulation plugin.
+"""A pneumatic slab robot (the Multigait) on the FEM backend, as a Simulation (:mod:`.backend`,
+the plugin, builds it).
 
 The body is a :class:`~softproxy_bench.design.SlabBody` meshed by :func:`.slab.slab_mesh`:
 the design's material above the bottom layer, ``body.bottom_material`` in it (one
@@ -22,7 +23,7 @@ Each step of dt:
    floor at x + h v (non-penetration within ``dhat`` m by IPC's barrier, Coulomb friction
    μ = ``design.friction`` smoothed below ``eps_v`` m/s) and the cavity volumes
    V_c(x_new) = V_c,rest + ΔV_c (bilateral: the pressure p_c is the multiplier,
-   linearized at x + h v) are solved together (:mod:`.floor_contact`: Newton with a line
+   linearized at x + h v) are solved together (:mod:`.ipc_floor`: Newton with a line
    search on the step's convex energy, a Schur complement for the cavities);
 4. beyond ``LINEAR_MAX_DT`` (or with ``newton_tol``) steps 3 and 2 repeat at the iterate:
    the forces, A and the cavity volumes relinearized at its end-of-step positions
@@ -50,9 +51,9 @@ from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cavity import CavitySurface
 from .embedding import design_embeddings
-from .floor_contact import ContactNotConverged, FloorContact, FloorSolve
+from .integrator import FEMSimulation
+from .ipc_floor import ContactNotConverged, FloorContact, FloorSolve
 from .linsolve import make_solver
-from .simulation import FEMSimulation
 from .slab import slab_mesh
 
 __all__ = ["PneumaticRobot"]

@@ -6,7 +6,7 @@ import pickle
 
 import numpy as np
 import pytest
-from softproxy_bench.backends.fem.robot import FEMRobot
+from softproxy_bench.backends.fem.cable_robot import FEMRobot
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
 DURATION = 1.0  # s

@@ -93,7 +93,7 @@ def test_bimaterial_bar_stretches_as_springs_in_series():
 def test_resting_multigait_carries_its_weight_on_the_floor():
     """At rest on the floor (barrier contact): nodes at most the barrier's gap below the
     floor, the normal impulses carry the weight, the state points stay 0.72 mm above."""
-    from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
+    from softproxy_bench.backends.fem.pneumatic_robot import PneumaticRobot
 
     sim = PneumaticRobot(DESIGN, multigait_scene(), dt=0.02, resolution=1)
     sim.step(15)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from softproxy_bench.backends.fem.pneumatic import PneumaticRobot
+from softproxy_bench.backends.fem.pneumatic_robot import PneumaticRobot
 from softproxy_bench.tasks.multigait import GAIT, WalkForward
 
 RESOLUTION = 0.75  # 2 680 nodes (at 0.5 one element spans a chamber's height)
