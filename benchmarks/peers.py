@@ -89,7 +89,7 @@ from fem_convergence import GRAVITY, LENGTH, SIDE, richardson, solve, timoshenko
 from softproxy_bench.backends.fem import FEMSimulation, QuadraticTetMesh, TetMesh
 from softproxy_bench.backends.mujoco import MujocoProxy
 from softproxy_bench.backends.pybullet import PybulletProxy
-from softproxy_bench.tasks.trunk import tapered_cylinder_surface
+from softproxy_bench.tasks.trunk_design import tapered_cylinder_surface
 
 from softproxy_bench.design import Beam, BendingDoF, Material, RobotDesign, Scene
 

@@ -54,7 +54,7 @@ from analytical import arc
 from softproxy_bench.backends.mujoco import MujocoProxy
 from softproxy_bench.backends.pybullet import PybulletProxy
 from softproxy_bench.backends.pybullet.simulation import HINGE_MASS
-from softproxy_bench.tasks.trunk import tapered_cylinder_surface, trunk_design
+from softproxy_bench.tasks.trunk_design import tapered_cylinder_surface, trunk_design
 
 from softproxy_bench.design import Beam, Material, RobotDesign, Scene
 

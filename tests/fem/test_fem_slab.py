@@ -7,7 +7,7 @@ import pytest
 from softproxy_bench.backends.fem import Corotational, Material, StiffnessAssembler, TetMesh
 from softproxy_bench.backends.fem.cavity import CavitySurface
 from softproxy_bench.backends.fem.slab import slab_mesh
-from softproxy_bench.tasks.multigait import _solid_volume, multigait_design, multigait_scene
+from softproxy_bench.tasks.multigait_design import _solid_volume, multigait_design, multigait_scene
 
 DESIGN = multigait_design()
 
