@@ -1,4 +1,5 @@
-"""Physics of the MuJoCo beam proxy against beam theory and contact facts."""
+"""The MuJoCo beam proxy's own settings: tendon gears, contacts, time-step limits, divergence
+(the physics both backends share is in test_proxy_backends.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 import pytest
-from analytical import ARC_CASES, arc
 from softproxy_bench.backends.mujoco import MujocoProxy
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
@@ -18,68 +18,12 @@ from softproxy_bench.simulation import SimulationDiverged
 WEIGHTLESS = Scene(gravity=(0.0, 0.0, 0.0))
 
 
-def settle(sim: MujocoProxy, command) -> None:
-    sim.actuate(np.asarray(command, dtype=float))
-    sim.step(300)  # 3 s: the ramps (at most 0.3 s) plus many damping times (0.05 s)
-
-
-def beam_frames(sim: MujocoProxy, b: int) -> np.ndarray:
-    positions, _ = sim.frames()
-    return positions[sim._skeleton.beam_frames[b]]
-
-
-@pytest.mark.parametrize("kappa", ARC_CASES.values(), ids=ARC_CASES.keys())
-def test_constant_precurvature_gives_circular_arc(kappa):
-    """Without gravity or contact, a pre-curvature κ bends a beam into an arc of curvature κ.
-
-    Rigid segments of length ℓ turned by κℓ at each joint put the frames on a circle of
-    radius ℓ / (2 sin(κℓ/2)), not 1/κ: a chord error of about (κℓ)²/24 of the length
-    (measured at the tip, κ ≤ 25 1/m and ℓ = 13.9 mm: 0.17–0.39 % of the beam; 0.13–0.30 %
-    with 8 segments), inside the 0.5 % of beam length asked for.
-    The discrete circle itself must be met to round-off (that checks the lumped
-    stiffnesses 2EI/ℓ at the root, EI/ℓ inside and the series value at the junction).
-    """
-    design = trunk_design()
-    sim = MujocoProxy(design, WEIGHTLESS, dt=0.01)
-    settle(sim, (*kappa, 0.0))
-    x, y, z = np.eye(3)
-    start, tangent = np.zeros(3), x
-    for b, beam in enumerate(design.beams):
-        ky, kz = kappa[2 * b], kappa[2 * b + 1]
-        k, toward = (ky, y) if abs(ky) > 0 else (kz, z)
-        # `toward` must stay perpendicular to the current tangent, in the bending plane.
-        toward = toward - (toward @ tangent) * tangent
-        toward /= np.linalg.norm(toward)
-        ds = beam.length / beam.n_segments
-        s = np.linspace(0.0, beam.length, beam.n_segments + 1)
-        frames = beam_frames(sim, b)
-        expected, end_tangent = arc(start, tangent, toward, k, s)
-        error = np.linalg.norm(frames - expected, axis=1)
-        assert error.max() < 0.005 * beam.length, f"beam {beam.name}: error {error.max():.2e} m"
-        if abs(k) > 0 and np.allclose(tangent, x):  # the beams before it are straight
-            k_discrete = 2 * np.sin(k * ds / 2) / ds
-            discrete, _ = arc(start, tangent, toward, k_discrete, s * k / k_discrete)
-            np.testing.assert_allclose(frames, discrete, atol=1e-6)
-        start, tangent = expected[-1], end_tangent
-
-
 def test_tendon_motor_ctrl_is_curvature():
     """The motor torque per unit ctrl is E·I: ctrl is the curvature in 1/m."""
     design = trunk_design()
     sim = MujocoProxy(design, WEIGHTLESS)
     for n, (beam, _) in enumerate(design.bending_dofs):
         assert sim.model.actuator_gear[n, 0] == pytest.approx(beam.bending_stiffness)
-
-
-def test_base_follows_command_at_rate_limit():
-    design = trunk_design()
-    sim = MujocoProxy(design, WEIGHTLESS)
-    sim.actuate(np.array([0, 0, 0, 0, -0.2]))
-    sim.step(10)  # 0.1 s at 0.5 m/s: 0.05 m
-    # The servo's implicit inertia (armature h·kv) lags it by under half a step's travel.
-    assert sim.skeleton_points()[0, 0] == pytest.approx(-0.05, abs=0.5 * 0.5 * 0.01)
-    sim.step(60)
-    assert sim.skeleton_points()[0, 0] == pytest.approx(-0.2, abs=1e-3)
 
 
 def test_pushed_cube_moves_and_stays_on_floor():
@@ -119,15 +63,6 @@ def test_time_step_beyond_the_damping_limit_is_refused():
     MujocoProxy(design, trunk_scene(), dt=0.019)
     with pytest.raises(ValueError, match=r"dt = 0.02 s exceeds .* 0.019 s: 1.9 times the shortest"):
         MujocoProxy(design, trunk_scene(), dt=0.02)
-    with pytest.raises(ValueError, match="finite time step"):
-        MujocoProxy(trunk_design(), trunk_scene(), dt=float("nan"))
-
-
-def test_multigait_at_its_env_step_is_refused():
-    """dt = 0.6 s (one step per env step) once ran the gait 1.43 m backward, 38 mm under the
-    floor, unflagged."""
-    with pytest.raises(ValueError, match="exceeds this model's largest time step"):
-        gym.make("Multigait-Proxy-v0", dt=0.6)
 
 
 def test_a_state_mujoco_resets_is_reported_as_diverged():
