@@ -24,7 +24,7 @@ from rtf import scripted_action
 
 import softproxy_bench  # noqa: F401
 
-# (label, module file, function): the phases of FEMRobot._substep.
+# (label, module file, function): the phases of CableRobot._substep.
 PHASES = (
     ("assemble + factor + free motion", "fem/integrator.py", "prepare_step"),
     ("gather constraint rows", "fem/cable_robot.py", "_gather"),

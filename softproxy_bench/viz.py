@@ -196,7 +196,7 @@ def _tap_fem(sim: Any, fire: Callable[[float], None]) -> Untap:
 _TAPS = (
     ("softproxy_bench.backends.mujoco.simulation", "MujocoProxy", _tap_mujoco),
     ("softproxy_bench.backends.pybullet.simulation", "PybulletProxy", _tap_pybullet),
-    ("softproxy_bench.backends.fem.cable_robot", "FEMRobot", _tap_fem),
+    ("softproxy_bench.backends.fem.cable_robot", "CableRobot", _tap_fem),
     ("softproxy_bench.backends.fem.pneumatic_robot", "PneumaticRobot", _tap_fem),
 )
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 from softproxy_bench.backends.fem import FEMSimulation, Material, TetMesh
-from softproxy_bench.backends.fem.cable_robot import FEMRobot
+from softproxy_bench.backends.fem.cable_robot import CableRobot
 from softproxy_bench.backends.fem.ipc_floor import FloorContact
 from softproxy_bench.backends.fem.linsolve import make_solver
 from softproxy_bench.backends.fem.pgs_constraints import (
@@ -103,7 +103,7 @@ def test_barrier_floor_slides_a_block_set_on_it_as_coulomb(theta):
 
 @pytest.fixture(scope="module")
 def trunk():
-    return FEMRobot(trunk_design(), trunk_scene(), dt=0.01, resolution=2)
+    return CableRobot(trunk_design(), trunk_scene(), dt=0.01, resolution=2)
 
 
 @pytest.mark.parametrize(
@@ -176,7 +176,7 @@ def test_trunk_mesh_convergence_under_full_long_cable_pull():
     design, scene = trunk_design(), dataclasses.replace(trunk_scene(), objects=())
     tips = []
     for resolution in (2, 4):
-        sim = FEMRobot(design, scene, dt=0.03, resolution=resolution)
+        sim = CableRobot(design, scene, dt=0.03, resolution=resolution)
         command = np.zeros(9)
         command[1] = 0.03
         sim.actuate(command)

@@ -49,7 +49,7 @@ def test_absurd_material_is_detected_and_truncates():
 
 
 def test_fem_core_raises_a_clear_error_on_divergence():
-    from softproxy_bench.backends.fem.cable_robot import FEMRobot
+    from softproxy_bench.backends.fem.cable_robot import CableRobot
 
     from softproxy_bench.simulation import SimulationDiverged
 
@@ -57,7 +57,7 @@ def test_fem_core_raises_a_clear_error_on_divergence():
     design = dataclasses.replace(
         task.design, material=Material(young=0.01, poisson=0.3, density=1000.0)
     )
-    sim = FEMRobot(design, task.scene, dt=0.03, resolution=1)
+    sim = CableRobot(design, task.scene, dt=0.03, resolution=1)
     with pytest.raises(SimulationDiverged, match="strain"):
         sim.step(20)
 

@@ -7,7 +7,7 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 import pytest
-from softproxy_bench.backends.fem.cable_robot import FEMRobot
+from softproxy_bench.backends.fem.cable_robot import CableRobot
 from softproxy_bench.backends.fem.pneumatic_robot import PneumaticRobot
 from softproxy_bench.tasks.multigait import multigait_design, multigait_scene
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
@@ -114,7 +114,7 @@ def test_identification_recovers_a_known_actuation():
     slow = dataclasses.replace(
         design, cables=tuple(dataclasses.replace(c, rate=c.rate / 2) for c in design.cables)
     )
-    driven, tracking = FEMRobot(slow, NO_CUBE), FEMRobot(design, NO_CUBE)
+    driven, tracking = CableRobot(slow, NO_CUBE), CableRobot(design, NO_CUBE)
     command = np.zeros(9)
     command[0], command[5], command[-1] = 0.02, 0.01, -0.02  # long +y, short +z, base
     driven.actuate(command)

@@ -6,7 +6,7 @@ from typing import Any
 
 from softproxy_bench.design import RobotDesign, Scene
 
-from .cable_robot import FEMRobot
+from .cable_robot import CableRobot
 from .pneumatic_robot import PneumaticRobot
 
 __all__ = ["FEMBackend"]
@@ -14,13 +14,13 @@ __all__ = ["FEMBackend"]
 # Which FEM model builds which design, in order of preference, and the body it takes
 # (each model's ``supports`` decides; the words are for the error).
 _MODELS = (
-    (FEMRobot, "a TaperedCylinderBody (cables)"),
+    (CableRobot, "a TaperedCylinderBody (cables)"),
     (PneumaticRobot, "a floating SlabBody (cavities)"),
 )
 
 
 class FEMBackend:
-    """Builds the faithful FEM model of a design: :class:`.cable_robot.FEMRobot` for a
+    """Builds the faithful FEM model of a design: :class:`.cable_robot.CableRobot` for a
     cable-driven tapered cylinder (the Trunk), :class:`.pneumatic_robot.PneumaticRobot` for a
     floating slab body with cavities (the Multigait). Keywords go to that model's constructor
     (``resolution``, ``solver``, ``rayleigh``, …; see each one's docstring)."""

@@ -47,10 +47,10 @@ from .pgs_constraints import (
 )
 from .rigid import RigidBody
 
-__all__ = ["FEMRobot"]
+__all__ = ["CableRobot"]
 
 
-class FEMRobot:
+class CableRobot:
     """A design's faithful FEM model in its scene (see the module docstring).
 
     Its command is a cable-driven FEM's actuation, cable strokes then the base position
@@ -113,7 +113,7 @@ class FEMRobot:
     ) -> None:
         if not self.supports(design):
             raise ValueError(
-                f"design {design.name!r}: the FEM backend meshes a TaperedCylinderBody, "
+                f"design {design.name!r}: the cable robot meshes a TaperedCylinderBody, "
                 f"got {type(design.body).__name__}"
             )
         check_time_step(dt, *self.time_step_limit(design))

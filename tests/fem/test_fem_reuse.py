@@ -6,7 +6,7 @@ import pickle
 
 import numpy as np
 import pytest
-from softproxy_bench.backends.fem.cable_robot import FEMRobot
+from softproxy_bench.backends.fem.cable_robot import CableRobot
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
 DURATION = 1.0  # s
@@ -17,7 +17,7 @@ def cable_pull(dt: float, drift: float) -> tuple[np.ndarray, int]:
     """Skeleton points every 0.01 s while cable 1 is pulled in at RATE, and the
     factorizations made."""
     design = trunk_design()
-    robot = FEMRobot(design, trunk_scene(), dt=dt, resolution=1, max_rotation_drift=drift)
+    robot = CableRobot(design, trunk_scene(), dt=dt, resolution=1, max_rotation_drift=drift)
     command = np.zeros(len(design.cables) + 1)
     path = []
     for k in range(round(DURATION / 0.01)):
@@ -52,7 +52,7 @@ def test_kept_factorization_errs_less_than_the_time_step(paths):
 
 def test_pickled_robot_keeps_the_reused_factorization():
     """A copy continues bit for bit: it rebuilds the factorization the original holds."""
-    robot = FEMRobot(trunk_design(), trunk_scene(), dt=0.01, resolution=1)
+    robot = CableRobot(trunk_design(), trunk_scene(), dt=0.01, resolution=1)
     robot.step(30)  # sagging under gravity, then nearly still: the factorization is kept
     clone = pickle.loads(pickle.dumps(robot))
     before = robot.fem.factorizations
