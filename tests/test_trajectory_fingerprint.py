@@ -8,6 +8,9 @@ points and object poses (the observations are float32, too coarse to see a chang
 part in 10⁹), and a few ``info`` values. The FEM cases run on the coarse mesh and the
 large time step of the registry-wide tests, for few env steps.
 
+The rollouts run with BLAS on one thread: a threaded BLAS sums in another order, and the
+Multigait's pybullet contacts carry that round-off to 2e-7 m within six env steps.
+
 An intended change of behaviour regenerates the data:
 ``python tests/test_trajectory_fingerprint.py --regenerate``.
 """
@@ -22,6 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
 
@@ -68,6 +72,12 @@ def rollout(name: str) -> dict[str, Any]:
     state, and per env step the reward, terminated/truncated and :data:`INFO_KEYS`."""
     env_id, backend, kwargs, n = CASES[name]
     env = gym.make(env_id, backend=backend, **kwargs)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _play(env, n)
+
+
+def _play(env: gym.Env, n: int) -> dict[str, Any]:
+    """Reset with :data:`SEED`, play ``n`` of :func:`actions` and record (see rollout)."""
     try:
         obs, _ = env.reset(seed=SEED)
         record: dict[str, Any] = {"observations": [obs.tolist()], "rewards": [], "ends": []}
