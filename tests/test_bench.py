@@ -21,14 +21,17 @@ import pytest
 from softproxy_bench import cli
 from softproxy_bench.bench import SUITES, AgentSpec, Budget, ProxyVariant, Suite, store
 from softproxy_bench.bench.executor import plan
-from softproxy_bench.bench.suite import CALIBRATED_MUJOCO, degraded
+from softproxy_bench.bench.suite import CALIBRATED_MUJOCO, Grid, degraded
 
 TINY = Suite(
     name="tiny",
-    robots=("Trunk",),
-    variants=(CALIBRATED_MUJOCO, *degraded((0.1,), (3,))),
-    agents=(AgentSpec("sb3-ppo"), AgentSpec("random")),
-    seeds=(0,),
+    grids=(
+        Grid(
+            robots=("Trunk",),
+            variants=(CALIBRATED_MUJOCO, *degraded((0.1,), (3,))),
+            agents=(AgentSpec("sb3-ppo"), AgentSpec("random")),
+        ),
+    ),
     budget=Budget(eval_episodes=1, transfer_episodes=1, transfer_steps=1),
 )
 
@@ -238,7 +241,8 @@ def test_a_rerun_on_ray_skips_finished_runs_redoes_a_missing_one_and_reports_fai
     expected = comparable(read(missing))
     missing.unlink()
     kept = digests(out)
-    suite = dataclasses.replace(TINY, variants=(*TINY.variants, BROKEN))
+    grid = dataclasses.replace(TINY.grids[0], variants=(*TINY.variants, BROKEN))
+    suite = dataclasses.replace(TINY, grids=(grid,))
     suite_file = tmp_path / "broken.json"
     suite_file.write_text(json.dumps(suite.as_dict()))
 
@@ -291,11 +295,19 @@ def test_suites_are_data_that_round_trip_and_name_their_runs_uniquely(tmp_path, 
         "param_noise": 0.1,
         "noise_seed": 1,
     }
+    assert {"noise0.1%-s0", "noise1%-s1", "noise5%-s0"} <= set(variants)
+    flat = {"name": "flat", "robots": ["Trunk"], "variants": [{"name": "calibrated-mujoco"}]}
+    flat["agents"] = [{"name": "random"}]
+    assert [run.run_id for run in Suite.from_dict(flat).runs()] == [
+        "Trunk-calibrated-mujoco-random-s0"
+    ]
     bad = tmp_path / "bad.json"
     bad.write_text('{"name": "x"}')
     assert cli.main(["bench", "--suite", str(bad), "--out", str(tmp_path)]) == 2
     assert "is no suite file" in capsys.readouterr().err
-    snake = dataclasses.replace(TINY, robots=("Snake",))
+    snake = dataclasses.replace(
+        TINY, grids=(dataclasses.replace(TINY.grids[0], robots=("Snake",)),)
+    )
     bad.write_text(json.dumps(snake.as_dict()))
     assert cli.main(["bench", "--suite", str(bad), "--out", str(tmp_path)]) == 2
     assert "unknown robot 'Snake'" in capsys.readouterr().err

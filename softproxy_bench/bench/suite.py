@@ -1,6 +1,7 @@
 """Benchmark suites as data: robots × proxy variants × agents × seeds, and their budgets.
 
-A :class:`Suite` expands into :class:`RunConfig` s, one per (robot, variant, agent, seed).
+A :class:`Suite` is one or more :class:`Grid` s under one budget; it expands into
+:class:`RunConfig` s, one per (robot, variant, agent, seed) of each grid.
 Each run goes through the stages [train] → evaluate on the proxy → transfer to the FEM →
 evaluate on the FEM (:mod:`softproxy_bench.bench.run`). Suites round-trip through plain
 dicts (JSON), so a record carries the exact configuration it ran and a suite can be given
@@ -18,9 +19,11 @@ __all__ = [
     "CALIBRATED_MUJOCO",
     "CALIBRATED_PYBULLET",
     "NOMINAL_MUJOCO",
+    "PAPER_NOISE_LEVELS",
     "SUITES",
     "AgentSpec",
     "Budget",
+    "Grid",
     "ProxyVariant",
     "RunConfig",
     "Suite",
@@ -65,7 +68,7 @@ NOMINAL_MUJOCO = ProxyVariant("nominal-mujoco", params="nominal")
 def degraded(levels: tuple[float, ...], seeds: tuple[int, ...]) -> tuple[ProxyVariant, ...]:
     """Noise-degraded copies of the calibrated MuJoCo proxy, one per (level, seed)."""
     return tuple(
-        ProxyVariant(f"noise{level:.0%}-s{seed}", noise=level, noise_seed=seed)
+        ProxyVariant(f"noise{100 * level:g}%-s{seed}", noise=level, noise_seed=seed)
         for level in levels
         for seed in seeds
     )
@@ -161,28 +164,66 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
-class Suite:
-    """Robots × variants × agents × seeds under one budget, or a robot's own one in
-    ``robot_budgets`` (a FEM episode of the Multigait costs ten of the Trunk's)."""
+class Grid:
+    """Robots × variants × agents × seeds: each combination is one run."""
 
-    name: str
     robots: tuple[str, ...]
     variants: tuple[ProxyVariant, ...]
     agents: tuple[AgentSpec, ...]
     seeds: tuple[int, ...] = (0,)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Grid:
+        return cls(
+            robots=tuple(data["robots"]),
+            variants=tuple(ProxyVariant(**v) for v in data["variants"]),
+            agents=tuple(AgentSpec(**a) for a in data["agents"]),
+            seeds=tuple(data.get("seeds", (0,))),
+        )
+
+
+def _union(items: Any) -> tuple:
+    """``items`` once each, in their first order."""
+    return tuple(dict.fromkeys(items))
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Grids of runs under one budget, or a robot's own one in ``robot_budgets`` (a FEM
+    episode of the Multigait costs ten of the Trunk's). Several grids let a study pair
+    every agent with a few variants and a few agents with many variants, without the
+    full product."""
+
+    name: str
+    grids: tuple[Grid, ...]
     budget: Budget = field(default_factory=Budget)
     robot_budgets: dict[str, Budget] = field(default_factory=dict)
 
+    @property
+    def robots(self) -> tuple[str, ...]:
+        return _union(r for grid in self.grids for r in grid.robots)
+
+    @property
+    def variants(self) -> tuple[ProxyVariant, ...]:
+        return _union(v for grid in self.grids for v in grid.variants)
+
+    @property
+    def agents(self) -> tuple[AgentSpec, ...]:
+        return _union(a for grid in self.grids for a in grid.agents)
+
     def runs(self) -> list[RunConfig]:
-        """Every run, robots outermost, seeds innermost; run IDs are unique."""
+        """Every run, robots outermost (so that a robot's runs finish together), then the
+        grids in order, seeds innermost; run IDs are unique."""
         runs = [
             RunConfig(
                 self.name, robot, variant, agent, seed, self.robot_budgets.get(robot, self.budget)
             )
             for robot in self.robots
-            for variant in self.variants
-            for agent in self.agents
-            for seed in self.seeds
+            for grid in self.grids
+            if robot in grid.robots
+            for variant in grid.variants
+            for agent in grid.agents
+            for seed in grid.seeds
         ]
         ids = [run.run_id for run in runs]
         if len(set(ids)) != len(ids):
@@ -194,54 +235,96 @@ class Suite:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Suite:
-        """A suite from its dict form (a JSON file); unknown or missing keys raise."""
+        """A suite from its dict form (a JSON file): ``grids``, or one grid's keys
+        (``robots``, ``variants``, ``agents``, ``seeds``) at the top; unknown or missing
+        keys raise."""
+        grid_keys = {"robots", "variants", "agents", "seeds"}
+        if "grids" in data:
+            grids = tuple(Grid.from_dict(g) for g in data["grids"])
+            rest = {k: v for k, v in data.items() if k != "grids"}
+        else:
+            grids = (Grid.from_dict(data),)
+            rest = {k: v for k, v in data.items() if k not in grid_keys}
         return cls(
-            name=data["name"],
-            robots=tuple(data["robots"]),
-            variants=tuple(ProxyVariant(**v) for v in data["variants"]),
-            agents=tuple(AgentSpec(**a) for a in data["agents"]),
-            seeds=tuple(data.get("seeds", (0,))),
-            budget=Budget(**data.get("budget", {})),
-            robot_budgets={k: Budget(**v) for k, v in data.get("robot_budgets", {}).items()},
+            name=rest.pop("name"),
+            grids=grids,
+            budget=Budget(**rest.pop("budget", {})),
+            robot_budgets={k: Budget(**v) for k, v in rest.pop("robot_budgets", {}).items()},
+            **rest,
         )
 
+
+#: The noise levels of the paper's degraded proxies: each calibrated parameter ×
+#: (1 + level·U(−1, 1)).
+PAPER_NOISE_LEVELS = (0.001, 0.01, 0.05, 0.1)
 
 #: About a minute on 2 cores: the Trunk's shipped policy and scripted push on the
 #: calibrated MuJoCo proxy and a 10 % noise-degraded copy, scored on two goals, then one
 #: transfer episode of 10 env steps (3 s) on the FEM each.
 SMOKE = Suite(
     name="smoke",
-    robots=("Trunk",),
-    variants=(CALIBRATED_MUJOCO, *degraded((0.1,), (0,))),
-    agents=(AgentSpec("sb3-ppo"), AgentSpec("scripted")),
+    grids=(
+        Grid(
+            robots=("Trunk",),
+            variants=(CALIBRATED_MUJOCO, *degraded((0.1,), (0,))),
+            agents=(AgentSpec("sb3-ppo"), AgentSpec("scripted")),
+        ),
+    ),
     budget=Budget(eval_episodes=2, transfer_episodes=1, transfer_steps=10),
 )
 
-#: The paper's comparison, one night on 2 cores: both robots; the calibrated proxies on
-#: both backends, the design's own values and six noise-degraded copies; the shipped
-#: policies, the scripted baselines, random actions and PPO trained on each proxy with
-#: 100 000 env steps (the Trunk's shipped recipe); 50 proxy goals; 5 full FEM transfer
-#: episodes of the Trunk, 1 of the Multigait (its start is deterministic). 72 runs; at
-#: the stage costs measured on 2 shared cores (a full FEM transfer episode ~25 s for the
-#: Trunk, ~4 min for the Multigait; 100 000 training steps ~6 min) about 5–6 h with one
-#: worker.
+_LEARNED = AgentSpec("sb3-ppo", timesteps=100_000)
+
+#: The paper's comparison, one night on 2 cores with one worker: both robots. Every
+#: agent (the shipped policy, the scripted baseline, random actions, and PPO trained on
+#: the variant with 100 000 env steps, the Trunk's shipped recipe) on the calibrated
+#: proxies of both backends and on the design's own values; PPO trained on each
+#: noise-degraded copy of the calibrated MuJoCo proxy (the paper's levels, two noise
+#: seeds). 50 proxy goals; 5 full FEM transfer episodes of the Trunk, 1 of the Multigait
+#: (its start is deterministic). 40 runs.
 PAPER = Suite(
     name="paper",
-    robots=("Trunk", "Multigait"),
-    variants=(
-        CALIBRATED_MUJOCO,
-        CALIBRATED_PYBULLET,
-        NOMINAL_MUJOCO,
-        *degraded((0.05, 0.1, 0.2), (0, 1)),
-    ),
-    agents=(
-        AgentSpec("sb3-ppo"),
-        AgentSpec("scripted"),
-        AgentSpec("random"),
-        AgentSpec("sb3-ppo", timesteps=100_000),
+    grids=(
+        Grid(
+            robots=("Trunk", "Multigait"),
+            variants=(CALIBRATED_MUJOCO, CALIBRATED_PYBULLET, NOMINAL_MUJOCO),
+            agents=(AgentSpec("sb3-ppo"), AgentSpec("scripted"), AgentSpec("random"), _LEARNED),
+        ),
+        Grid(
+            robots=("Trunk", "Multigait"),
+            variants=degraded(PAPER_NOISE_LEVELS, (0, 1)),
+            agents=(_LEARNED,),
+        ),
     ),
     budget=Budget(eval_episodes=50, transfer_episodes=5, n_envs=2),
     robot_budgets={"Multigait": Budget(eval_episodes=50, transfer_episodes=1, n_envs=2)},
 )
 
-SUITES: dict[str, Suite] = {suite.name: suite for suite in (SMOKE, PAPER)}
+#: For a cluster (``--executor ray``): the paper's study with both learners, three
+#: training seeds, five noise seeds per level, 20 FEM transfer episodes of the Trunk and
+#: 3 of the Multigait. 288 runs.
+FULL = Suite(
+    name="full",
+    grids=(
+        Grid(
+            robots=("Trunk", "Multigait"),
+            variants=(CALIBRATED_MUJOCO, CALIBRATED_PYBULLET, NOMINAL_MUJOCO),
+            agents=(AgentSpec("scripted"), AgentSpec("random")),
+        ),
+        Grid(
+            robots=("Trunk", "Multigait"),
+            variants=(
+                CALIBRATED_MUJOCO,
+                CALIBRATED_PYBULLET,
+                NOMINAL_MUJOCO,
+                *degraded(PAPER_NOISE_LEVELS, (0, 1, 2, 3, 4)),
+            ),
+            agents=(_LEARNED, AgentSpec("rsl-ppo", timesteps=100_000)),
+            seeds=(0, 1, 2),
+        ),
+    ),
+    budget=Budget(eval_episodes=50, transfer_episodes=20, n_envs=2),
+    robot_budgets={"Multigait": Budget(eval_episodes=50, transfer_episodes=3, n_envs=2)},
+)
+
+SUITES: dict[str, Suite] = {suite.name: suite for suite in (SMOKE, PAPER, FULL)}
