@@ -41,7 +41,7 @@ from .trunk_design import (
     N_STATE_POINTS,
     RADIUS_BASE,
     REACH,
-    _cable_curvature_map,
+    cable_curvature_map,
     trunk_design,
     trunk_scene,
 )
@@ -206,7 +206,7 @@ class CubePush(Task):
         self.scene = trunk_scene(floor_friction)
         # The configuration command is fixed by the nominal design: an env's calibrated
         # (or noisy) proxy parameters must not change what the FEM is asked to do.
-        self._stroke_map = _cable_curvature_map(self.design.beams, self.design.cables)
+        self._stroke_map = cable_curvature_map(self.design.beams, self.design.cables)
         self._kappa_nominal = np.array([d.curvature_max for _, d in self.design.bending_dofs])
         self.goal = np.array([np.mean(self.goal_x_range), np.mean(self.goal_z_range)])
         self.initial_distance = 1.0
@@ -240,7 +240,7 @@ class CubePush(Task):
         Constant-curvature inverse kinematics: the commanded pose bends each half with the
         curvature vector κ = a·κ_max (nominal κ_max) in each plane; a cable at offset
         r(x) shortens by κ·r(x) per unit length over the part of each half it spans, so
-        its stroke is s = Σ_halves κ·∫ r dx (:func:`_cable_curvature_map`). Agonists
+        its stroke is s = Σ_halves κ·∫ r dx (:func:`cable_curvature_map`). Agonists
         (s > 0) pull that much, clipped to stroke_max; antagonists (s < 0) are paid out
         by |s| (negative strokes of the FEM backend): slack while the body bends toward
         the pose, taut where it reaches it — which is what bends the tip back in an

@@ -15,7 +15,7 @@ Where this model departs from the authors' scene, and why:
   radius × length): ≈ 20 1/m for the base half (short + long cables), ≈ 26 1/m for the
   tip half (long cable). Calibration against the FEM refines all of these. A DoF's
   curvature rate limit is what the cables realizing it can drive: commanded alone from 0
-  to κ_max, its slowest cable (stroke rate 0.1 m/s, :func:`_cable_curvature_map`) needs
+  to κ_max, its slowest cable (stroke rate 0.1 m/s, :func:`cable_curvature_map`) needs
   0.156 s on the base half and 0.095 s on the tip half; calibration may slow a DoF (the
   body lags its cables) but never make it faster than that (``calibration.SCALE_RANGE``).
 - 7 segments per half, not the authors' 15 (31 frames): a 13.9 mm segment's chord
@@ -48,7 +48,7 @@ from softproxy_bench.design import (
     TaperedCylinderBody,
 )
 
-__all__ = ["tapered_cylinder_surface", "trunk_design", "trunk_scene"]
+__all__ = ["cable_curvature_map", "tapered_cylinder_surface", "trunk_design", "trunk_scene"]
 
 LENGTH = 0.195  # m
 RADIUS_BASE, RADIUS_TIP = 0.013, 0.005  # m
@@ -172,7 +172,7 @@ def trunk_design(n_segments: int = 7) -> RobotDesign:
     )
 
 
-def _cable_curvature_map(beams: tuple[Beam, ...], cables: tuple[Cable, ...]) -> np.ndarray:
+def cable_curvature_map(beams: tuple[Beam, ...], cables: tuple[Cable, ...]) -> np.ndarray:
     """(C, D) matrix of ∂stroke/∂κ, m²: cable c's shortening per unit curvature of bending
     DoF d in the constant-curvature model, ∫ (p(x)·t_d) dx over the part of DoF d's beam
     that cable c spans, with p(x) the cable's offset from the axis and t_d the direction
@@ -199,7 +199,7 @@ def _limit_by_cables(beams: tuple[Beam, ...], cables: tuple[Cable, ...]) -> tupl
     drive: commanded alone, DoF d moves cable c by |∂s_c/∂κ_d| per unit curvature at c's
     stroke rate (m/s), so its configuration is realized no faster than
     min_c rate_c / |∂s_c/∂κ_d|."""
-    stroke_map = np.abs(_cable_curvature_map(beams, cables))
+    stroke_map = np.abs(cable_curvature_map(beams, cables))
     stroke_rate = np.array([cable.rate for cable in cables])
     with np.errstate(divide="ignore"):
         rates = iter(np.min(stroke_rate[:, None] / stroke_map, axis=0))
