@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -110,6 +111,7 @@ def test_the_suite_runs_end_to_end_into_a_table_and_a_plot(finished):
         run.run_id for run in TINY.runs()
     )
     markdown = (finished / "leaderboard.md").read_text()
+    assert markdown.startswith(f"Records: {len(TINY.runs())} runs of suite tiny.")
     (table,) = results_tables(markdown)
     rows = table.splitlines()[2:]
     assert len(rows) == len(TINY.runs())
@@ -136,6 +138,24 @@ def test_records_carry_config_seeds_versions_commit_machine_and_series(finished)
         assert len(episode["fem"]["tracking_error"]) == 2
         fem = record["metrics"]["fem"]
         assert fem["episodes"] == 1 and 0 <= fem["gap"] < 1
+        (played,) = record["metrics"]["transfer_episodes"]
+        assert fem["mean_return"] == played["fem"]["return"] and math.isfinite(fem["mean_return"])
+        assert fem["proxy_mean_return"] == played["proxy"]["return"]
+
+
+def test_a_learned_run_gets_a_frugality_row_and_a_partial_suite_says_so(finished):
+    from softproxy_bench.bench import leaderboard
+
+    record = read(store.record_path(finished, TINY.runs()[0].run_id))
+    record["config"]["agent"]["timesteps"] = 1000
+    record["config"]["suite"] = "paper"
+    record["stage_wall_s"]["train"] = 12.0
+    markdown = leaderboard.markdown([record])
+    total = len(SUITES["paper"].runs())
+    assert markdown.startswith(f"Records: 1 of the paper suite's {total} runs (partial).")
+    transfer = round(record["stage_wall_s"]["transfer"])
+    row = f"| calibrated-mujoco | sb3-ppo (1000 steps) | 0 | 1000 | 12 | {transfer} |"
+    assert row in markdown.split("Frugality")[1]
 
 
 def test_a_killed_runner_keeps_finished_runs_and_resumes_to_the_same_table(

@@ -70,9 +70,11 @@ def load_policy(
 
 @dataclass
 class Episode:
-    """One episode: the infos of its reset and of every step, and its wall time (s)."""
+    """One episode: the infos of its reset and of every step, its rewards, and its wall
+    time (s)."""
 
     infos: list[dict[str, Any]] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
     wall_s: float = 0.0
 
 
@@ -95,8 +97,9 @@ def run_episode(
         on_step(env, info)
     done = False
     while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
         episode.infos.append(info)
+        episode.rewards.append(float(reward))
         if on_step is not None:
             on_step(env, info)
         done = terminated or truncated
@@ -110,11 +113,12 @@ def _numbers(infos: list[dict[str, Any]], key: str) -> list[float]:
 
 def summary(episode: Episode, task: Any) -> dict[str, Any]:
     """An episode's figures: success, the ``outcome`` (the task's ``outcome_key`` at the
-    last valid step, m), whether it diverged, env steps, sim time (s), wall time (s), the
-    real-time factor, the transfer's mean ``tracking_error`` (m) and env steps by worst QP
-    status, and its ``series`` per step from the reset: ``sim_time`` (s) and the
-    outcome (m), plus the transfer's ``proxy_{outcome}`` and ``tracking_error`` (m) where
-    the env reports them. A diverged step has no task keys: the series end before it."""
+    last valid step, m), the return (the sum of its rewards), whether it diverged, env
+    steps, sim time (s), wall time (s), the real-time factor, the transfer's mean
+    ``tracking_error`` (m) and env steps by worst QP status, and its ``series`` per step
+    from the reset: ``sim_time`` (s) and the outcome (m), plus the transfer's
+    ``proxy_{outcome}`` and ``tracking_error`` (m) where the env reports them. A diverged
+    step has no task keys: the series end before it."""
     key = task.outcome_key
     valid = [info for info in episode.infos if not info.get("diverged", False)]
     last = episode.infos[-1]
@@ -133,6 +137,7 @@ def summary(episode: Episode, task: Any) -> dict[str, Any]:
     return {
         "success": bool(last.get("is_success", False)) and not last.get("diverged", False),
         "outcome": float(valid[-1].get(key, np.nan)),
+        "return": float(sum(episode.rewards)),
         "diverged": bool(last.get("diverged", False)),
         "diverged_reason": last.get("diverged_reason"),
         "steps": steps,

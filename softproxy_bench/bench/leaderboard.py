@@ -1,10 +1,12 @@
 """Leaderboard of a results store: markdown tables and a plot of the transfer episodes.
 
-Per robot, two tables with one row per run, in the same order: the results (proxy and
-FEM success and outcome, their gap, the tracking error), which depend on the code and the
-seeds alone, and the wall times, which depend on the machine too. The plot has a panel
-per robot: the outcome (the Trunk's cube–goal distance, the Multigait's forward distance)
-over the first transfer episode of each run, the FEM solid and the proxy's own episode
+Per robot, tables with one row per run, in the same order: the results (proxy and FEM
+success, outcome and return, their gap, the tracking error), which depend on the code and
+the seeds alone; the wall times, which depend on the machine too; and, for the runs that
+learned their policy, the frugality table (what learning cost against what it earned on
+the FEM). The plot has a panel per robot: the outcome (the Trunk's cube–goal distance, the
+Multigait's forward distance) over the first transfer episode of each run that learned
+its policy (of every run where none did), the FEM solid and the proxy's own episode
 dashed in the same colour.
 """
 
@@ -19,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display is needed or wanted
 import matplotlib.pyplot as plt
 
-from softproxy_bench.bench.suite import AgentSpec
+from softproxy_bench.bench.suite import SUITES, AgentSpec
 
 __all__ = ["markdown", "plot", "write"]
 
@@ -35,6 +37,10 @@ def _agent(config: dict[str, Any]) -> str:
 
 def _mm(value: float) -> str:
     return "–" if not math.isfinite(value) else f"{1000 * value:.2f}"
+
+
+def _number(value: float | None) -> str:
+    return "–" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
 def _rate(value: float, applies: bool) -> str:
@@ -57,8 +63,8 @@ def _results(records: list[dict[str, Any]]) -> list[str]:
     metrics = records[0]["metrics"]
     key, success = metrics["outcome_key"], metrics["has_success"]
     header = ["variant", "agent", "seed", "proxy success", f"proxy {key} (mm)"]
-    header += ["FEM success", f"FEM {key} (mm)", f"proxy {key}, same goals (mm)"]
-    header += ["gap (% of length)", "tracking error (mm)"]
+    header += ["proxy return", "FEM success", f"FEM {key} (mm)", "FEM return"]
+    header += [f"proxy {key}, same goals (mm)", "gap (% of length)", "tracking error (mm)"]
     header += ["FEM diverged"]
     rows = []
     for record in records:
@@ -70,8 +76,10 @@ def _results(records: list[dict[str, Any]]) -> list[str]:
                 str(config["seed"]),
                 _rate(proxy["success_rate"], success),
                 _mm(proxy["outcome_mean"]),
+                _number(proxy["mean_return"]),
                 _rate(fem["success_rate"], success),
                 _mm(fem["outcome_mean"]),
+                _number(fem.get("mean_return")),
                 _mm(fem["proxy_outcome_mean"]),
                 f"{100 * fem['gap']:.1f} %",
                 _mm(fem["tracking_error"]),
@@ -103,6 +111,49 @@ def _walls(records: list[dict[str, Any]]) -> list[str]:
     return _table(header, rows)
 
 
+def _learned(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in records if r["config"]["agent"].get("timesteps") is not None]
+
+
+def _frugality(records: list[dict[str, Any]]) -> list[str]:
+    """What learning cost (env steps, wall time) against the FEM result it earned."""
+    metrics = records[0]["metrics"]
+    key, success = metrics["outcome_key"], metrics["has_success"]
+    header = ["variant", "agent", "seed", "env steps", "train (s)", "FEM evaluation (s)"]
+    header += ["learning to FEM result (s)", "FEM success", f"FEM {key} (mm)"]
+    rows = []
+    for record in records:
+        config, walls, fem = record["config"], record["stage_wall_s"], record["metrics"]["fem"]
+        rows.append(
+            [
+                config["variant"]["name"],
+                _agent(config),
+                str(config["seed"]),
+                str(config["agent"]["timesteps"]),
+                f"{walls['train']:.0f}",
+                f"{walls['transfer']:.0f}",
+                f"{walls['train'] + walls['transfer']:.0f}",
+                _rate(fem["success_rate"], success),
+                _mm(fem["outcome_mean"]),
+            ]
+        )
+    return _table(header, rows)
+
+
+def _count(records: list[dict[str, Any]]) -> str:
+    """How many runs of which suite the records are, and whether that is all of it."""
+    parts = []
+    for name in sorted({r["config"]["suite"] for r in records}):
+        n = sum(r["config"]["suite"] == name for r in records)
+        if name in SUITES:
+            total = len(SUITES[name].runs())
+            state = "complete" if n >= total else "partial"
+            parts.append(f"{n} of the {name} suite's {total} runs ({state})")
+        else:
+            parts.append(f"{n} runs of suite {name}")
+    return "Records: " + "; ".join(parts) + "."
+
+
 def _budget(records: list[dict[str, Any]]) -> str:
     budget = records[0]["config"]["budget"]
     steps = budget["transfer_steps"]
@@ -116,11 +167,15 @@ def _budget(records: list[dict[str, Any]]) -> str:
 
 
 def markdown(records: list[dict[str, Any]]) -> str:
-    """The leaderboard's markdown: per robot its results table, then its wall times."""
-    lines: list[str] = []
+    """The leaderboard's markdown: how many runs; per robot its results table, its wall
+    times and, for runs that learned, its frugality table."""
+    lines: list[str] = [_count(records), ""]
     for robot, group in _robots(records).items():
         lines += [f"## {robot}", "", _budget(group), "", *_results(group), ""]
         lines += [f"Wall times ({_machine(group)}):", "", *_walls(group), ""]
+        if learned := _learned(group):
+            lines += ["Frugality: learning's cost against the FEM result:", ""]
+            lines += [*_frugality(learned), ""]
     return "\n".join(lines)
 
 
@@ -135,7 +190,7 @@ def plot(records: list[dict[str, Any]], path: str | Path) -> Path:
     fig, axes = plt.subplots(1, len(robots), figsize=(6.5 * len(robots), 4.2), squeeze=False)
     for ax, (robot, group) in zip(axes[0], robots.items(), strict=True):
         key = group[0]["metrics"]["outcome_key"]
-        for k, record in enumerate(group):
+        for k, record in enumerate(_learned(group) or group):
             if not record["series"]:
                 continue
             episode, colour = record["series"][0], f"C{k % 10}"
