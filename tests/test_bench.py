@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from softproxy_bench import cli
@@ -219,6 +220,21 @@ def test_a_record_of_another_configuration_is_redone(tmp_path, finished, capsys)
     _, todo, problems = plan(TINY, out)
     assert [c.run_id for c in todo] == [TINY.runs()[0].run_id]
     assert [str(p) for p in problems] == [f"{path}: was run with another configuration"]
+    # A field added since, absent from an older record, reads as its default: same run.
+    record["config"]["budget"]["eval_episodes"] = TINY.budget.eval_episodes
+    del record["config"]["agent"]["trained_on"]
+    path.write_text(json.dumps(record))
+    assert plan(TINY, out)[1:] == ([], [])
+
+
+def test_a_direct_fem_learner_is_named_apart_and_needs_a_budget():
+    fem = AgentSpec("sb3-ppo", timesteps=4000, trained_on="fem")
+    assert (fem.label, fem.slug) == ("sb3-ppo (FEM, 4000 steps)", "sb3-ppo-fem-t4000")
+    assert AgentSpec("sb3-ppo", timesteps=4000).slug == "sb3-ppo-t4000"
+    with pytest.raises(ValueError, match="needs a timesteps budget"):
+        AgentSpec("sb3-ppo", trained_on="fem")
+    with pytest.raises(ValueError, match="trained_on must be 'proxy' or 'fem'"):
+        AgentSpec("sb3-ppo", timesteps=10, trained_on="mujoco")
 
 
 def test_the_leaderboard_command_writes_into_a_folder_and_refuses_an_empty_one(
@@ -332,3 +348,39 @@ def test_suites_are_data_that_round_trip_and_name_their_runs_uniquely(tmp_path, 
     assert cli.main(["bench", "--suite", str(bad), "--out", str(tmp_path)]) == 2
     assert "unknown robot 'Snake'" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_direct_fem_learner_trains_and_plays_on_the_fem(tmp_path, monkeypatch):
+    from softproxy_bench import registry
+    from softproxy_bench.bench import run as bench_run
+    from softproxy_bench.bench.suite import RunConfig
+
+    trained = {}
+
+    class StillLearner:
+        """Trains nowhere (records where it was asked to) and holds every action at 0."""
+
+        @staticmethod
+        def train(env_id, **kwargs):
+            trained.update(env_id=env_id, **kwargs)
+            return tmp_path / "policy.npz"
+
+        @staticmethod
+        def policy(env, seed=0, path=None):
+            return lambda obs: np.zeros(env.action_space.shape, np.float32)
+
+    installed = registry.load_agent
+    monkeypatch.setattr(
+        registry, "load_agent", lambda name: StillLearner if name == "still" else installed(name)
+    )
+    agent = AgentSpec("still", timesteps=10, trained_on="fem")
+    budget = Budget(eval_episodes=1, transfer_episodes=1, transfer_steps=1)
+    record = bench_run.execute(
+        RunConfig("t", "Trunk", CALIBRATED_MUJOCO, agent, 0, budget), tmp_path
+    )
+    assert trained["env_id"] == "Trunk-FEM-v0" and trained["backend"] is None
+    assert trained["env_kwargs"] == {"command": "configuration", "dt": budget.dt}
+    assert trained["eval_episodes"] == budget.transfer_episodes
+    fem = record["metrics"]["fem"]  # played on the FEM env itself: no QP, no tracking
+    assert fem["episodes"] == 1 and fem["qp_statuses"] == {}
+    assert math.isnan(fem["tracking_error"]) and "tracking_error" not in record["series"][0]["fem"]

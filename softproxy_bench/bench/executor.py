@@ -14,6 +14,7 @@ its ETA.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import logging
 import multiprocessing
@@ -54,6 +55,15 @@ class BenchResult:
     problems: list[store.Problem] = field(default_factory=list)
 
 
+def _same(config: RunConfig, recorded: dict[str, Any]) -> bool:
+    """Whether a record's configuration is ``config``, read with today's defaults (a field
+    added since, at its default, changes no run)."""
+    try:
+        return RunConfig.from_dict(recorded) == config
+    except (KeyError, TypeError, ValueError):
+        return False
+
+
 def plan(suite: Suite, out: Path) -> tuple[list[RunConfig], list[RunConfig], list[store.Problem]]:
     """(finished runs, runs to do, problems): a run is finished when its record reads
     back whole with the run's configuration; a problem (a partial or corrupt record, one
@@ -62,7 +72,7 @@ def plan(suite: Suite, out: Path) -> tuple[list[RunConfig], list[RunConfig], lis
     problems = [store.Problem(p, "is a partial record") for p in store.stray_temporaries(out)]
     for config in suite.runs():
         path = store.record_path(out, config.run_id)
-        found = store.read_record(path, config.as_dict()) if path.exists() else None
+        found = store.read_record(path, functools.partial(_same, config)) if path.exists() else None
         if isinstance(found, store.Problem):
             problems.append(found)
         (finished if isinstance(found, dict) else todo).append(config)

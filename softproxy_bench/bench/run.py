@@ -1,12 +1,14 @@
 """One benchmark run through its stages, into its record.
 
 1. train (a learner with a budget only): the agent's own ``train`` on the run's proxy
-   variant, its policy file under ``{out}/work/{run_id}/``;
+   variant (on the FEM, for a direct-FEM learner), its policy file under
+   ``{out}/work/{run_id}/``;
 2. evaluate on the proxy: :func:`softproxy_bench.evaluation.evaluate` on the variant,
    ``eval_episodes`` goals from ``eval_seed``;
 3. transfer to the FEM: on each of the first ``transfer_episodes`` goals, the policy's own
    episode on the proxy and its closed-loop transfer (``{Robot}-Transfer-v0`` with the
-   variant as the proxy), both ``transfer_steps`` env steps long, per-step series kept;
+   variant as the proxy), both ``transfer_steps`` env steps long, per-step series kept; a
+   policy learned on the FEM itself plays there directly instead;
 4. evaluate on the FEM: the transfer episodes scored, FEM against the proxy's own episode
    on the same goal and horizon (the gap, as a fraction of the robot's length).
 """
@@ -48,20 +50,38 @@ def _mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def _fem_direct(config: RunConfig) -> tuple[str, dict[str, Any]]:
+    """The FEM env a direct-FEM learner trains and plays on: its ID and keywords (the
+    proxy's action layout, the budget's time step and FEM options)."""
+    budget = config.budget
+    kwargs: dict[str, Any] = {"command": "configuration", "dt": budget.dt}
+    if budget.fem_options:
+        kwargs["backend_options"] = dict(budget.fem_options)
+    return registry.env_id(task_name(config.robot), "fem"), kwargs
+
+
 def _train(config: RunConfig, proxy_id: str, out: Path) -> str:
-    """Train the run's learner on its proxy variant; the policy file's path."""
+    """Train the run's learner on its proxy variant, or on the FEM for a direct-FEM
+    learner (whose held-out scoring is the transfer stage's episodes, FEM steps being
+    dear); the policy file's path."""
     variant, budget = config.variant, config.budget
-    params = {k: v for k, v in variant.env_kwargs().items() if k != "backend"}
+    if config.agent.trained_on == "fem":
+        (env_id, kwargs), backend = _fem_direct(config), None
+        held_out = budget.transfer_episodes
+    else:
+        params = {k: v for k, v in variant.env_kwargs().items() if k != "backend"}
+        env_id, kwargs, backend = proxy_id, params | {"dt": budget.dt}, variant.backend
+        held_out = budget.eval_episodes
     path = registry.load_agent(config.agent.name).train(
-        proxy_id,
+        env_id,
         out=out / "work" / config.run_id,
         timesteps=config.agent.timesteps,
         seed=config.seed,
         n_envs=budget.n_envs,
-        backend=variant.backend,
-        env_kwargs=params | {"dt": budget.dt},
+        backend=backend,
+        env_kwargs=kwargs,
         progress=False,
-        eval_episodes=budget.eval_episodes,
+        eval_episodes=held_out,
     )
     return str(path)
 
@@ -125,13 +145,15 @@ def _transfer(
     config: RunConfig, task: Any, policy: Any, kwargs: dict[str, Any], progress: Progress
 ) -> list[dict[str, Any]]:
     """Per transfer goal: its seed and the :func:`summary` of the proxy's own episode and
-    of the closed-loop transfer."""
+    of the closed-loop transfer (of the policy's own episode on the FEM, for a direct-FEM
+    learner)."""
     name, budget = task_name(config.robot), config.budget
     horizon = {} if budget.transfer_steps is None else {"max_episode_steps": budget.transfer_steps}
-    models = (
-        ("proxy", registry.env_id(name, "proxy"), kwargs),
-        ("fem", transfer_id(name), kwargs | {"fem_options": dict(budget.fem_options)}),
-    )
+    if config.agent.trained_on == "fem":
+        fem = ("fem", *_fem_direct(config))
+    else:
+        fem = ("fem", transfer_id(name), kwargs | {"fem_options": dict(budget.fem_options)})
+    models = (("proxy", registry.env_id(name, "proxy"), kwargs), fem)
     episodes = []
     for seed in range(budget.eval_seed, budget.eval_seed + budget.transfer_episodes):
         played: dict[str, Any] = {"seed": seed}

@@ -15,6 +15,7 @@ import os
 import platform
 import subprocess
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -96,15 +97,18 @@ def check_record(data: Any, path: Path) -> str | None:
     return None
 
 
-def read_record(path: Path, config: dict[str, Any] | None = None) -> dict[str, Any] | Problem:
-    """The finished record at ``path``, or the :class:`Problem` with it; with ``config``,
-    a record of another configuration is a problem too (the suite changed since)."""
+def read_record(
+    path: Path, same_config: Callable[[dict[str, Any]], bool] | None = None
+) -> dict[str, Any] | Problem:
+    """The finished record at ``path``, or the :class:`Problem` with it; with
+    ``same_config``, a record whose configuration it refuses is a problem too (the suite
+    changed since)."""
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         return Problem(path, f"is no valid JSON ({err})")
     reason = check_record(data, path)
-    if reason is None and config is not None and data["config"] != config:
+    if reason is None and same_config is not None and not same_config(data["config"]):
         reason = "was run with another configuration"
     return data if reason is None else Problem(path, reason)
 

@@ -81,23 +81,37 @@ class AgentSpec:
     Attributes:
         name: the agent's entry-point name.
         timesteps: for a learner, None plays the policy it ships for the robot's proxy;
-            a budget (env steps) trains one on the run's proxy variant first.
+            a budget (env steps) trains one first.
+        trained_on: where a budget is spent: ``"proxy"``, the run's proxy variant (the
+            policy then reaches the FEM through the closed-loop transfer), or ``"fem"``,
+            the FEM itself with the proxy's action layout (``command="configuration"``;
+            the policy then plays on the FEM directly): the direct-FEM baseline.
     """
 
     name: str
     timesteps: int | None = None
+    trained_on: str = "proxy"
+
+    def __post_init__(self) -> None:
+        if self.trained_on not in ("proxy", "fem"):
+            raise ValueError(f"trained_on must be 'proxy' or 'fem', got {self.trained_on!r}")
+        if self.trained_on == "fem" and self.timesteps is None:
+            raise ValueError(f"agent {self.name!r} trained_on='fem' needs a timesteps budget")
 
     @property
     def label(self) -> str:
-        """``sb3-ppo (shipped)``, ``sb3-ppo (20000 steps)``, ``scripted``."""
+        """``sb3-ppo (shipped)``, ``sb3-ppo (20000 steps)``, ``sb3-ppo (FEM, 4000 steps)``,
+        ``scripted``."""
         if self.timesteps is not None:
-            return f"{self.name} ({self.timesteps} steps)"
+            on = "FEM, " if self.trained_on == "fem" else ""
+            return f"{self.name} ({on}{self.timesteps} steps)"
         return f"{self.name} (shipped)" if self.name not in _BASELINES else self.name
 
     @property
     def slug(self) -> str:
         if self.timesteps is not None:
-            return f"{self.name}-t{self.timesteps}"
+            on = "-fem" if self.trained_on == "fem" else ""
+            return f"{self.name}{on}-t{self.timesteps}"
         return f"{self.name}-shipped" if self.name not in _BASELINES else self.name
 
 
@@ -274,14 +288,18 @@ SMOKE = Suite(
 )
 
 _LEARNED = AgentSpec("sb3-ppo", timesteps=100_000)
+#: The direct-FEM baseline: the same recipe (warm start by the scripted push, then PPO)
+#: on the FEM itself, at a budget a night affords (a FEM env step costs ~600 proxy ones).
+_LEARNED_ON_FEM = AgentSpec("sb3-ppo", timesteps=4_000, trained_on="fem")
 
 #: The paper's comparison, one night on 2 cores with one worker: both robots. Every
 #: agent (the shipped policy, the scripted baseline, random actions, and PPO trained on
 #: the variant with 100 000 env steps, the Trunk's shipped recipe) on the calibrated
 #: proxies of both backends and on the design's own values; PPO trained on each
 #: noise-degraded copy of the calibrated MuJoCo proxy (the paper's levels, two noise
-#: seeds). 50 proxy goals; 5 full FEM transfer episodes of the Trunk, 1 of the Multigait
-#: (its start is deterministic). 40 runs.
+#: seeds); and the Trunk's direct-FEM baseline, the same recipe with 4 000 env steps on
+#: the FEM. 50 proxy goals; 5 full FEM transfer episodes of the Trunk, 1 of the Multigait
+#: (its start is deterministic). 41 runs.
 PAPER = Suite(
     name="paper",
     grids=(
@@ -295,14 +313,16 @@ PAPER = Suite(
             variants=degraded(PAPER_NOISE_LEVELS, (0, 1)),
             agents=(_LEARNED,),
         ),
+        Grid(robots=("Trunk",), variants=(CALIBRATED_MUJOCO,), agents=(_LEARNED_ON_FEM,)),
     ),
     budget=Budget(eval_episodes=50, transfer_episodes=5, n_envs=2),
     robot_budgets={"Multigait": Budget(eval_episodes=50, transfer_episodes=1, n_envs=2)},
 )
 
 #: For a cluster (``--executor ray``): the paper's study with both learners, three
-#: training seeds, five noise seeds per level, 20 FEM transfer episodes of the Trunk and
-#: 3 of the Multigait. 288 runs.
+#: training seeds, five noise seeds per level, the Trunk's direct-FEM baseline with
+#: 20 000 FEM env steps, 20 FEM transfer episodes of the Trunk and 3 of the Multigait.
+#: 291 runs.
 FULL = Suite(
     name="full",
     grids=(
@@ -320,6 +340,12 @@ FULL = Suite(
                 *degraded(PAPER_NOISE_LEVELS, (0, 1, 2, 3, 4)),
             ),
             agents=(_LEARNED, AgentSpec("rsl-ppo", timesteps=100_000)),
+            seeds=(0, 1, 2),
+        ),
+        Grid(
+            robots=("Trunk",),
+            variants=(CALIBRATED_MUJOCO,),
+            agents=(AgentSpec("sb3-ppo", timesteps=20_000, trained_on="fem"),),
             seeds=(0, 1, 2),
         ),
     ),
