@@ -57,8 +57,10 @@ __all__ = [
     "proxy_errors",
     "proxy_trajectory",
     "record",
+    "record_references",
     "reference_digest",
     "reference_file",
+    "revalidate",
     "save_reference",
     "snapshot_errors",
     "write",
@@ -504,6 +506,24 @@ def calibrate(
     )
 
 
+def record_references(task: Task, backend: str, dt: float = 0.01) -> tuple[Trajectory, Trajectory]:
+    """The FEM trajectories a backend's shipped record was fitted to and validated on
+    (each checked against its sha256); a record without a held-out one gets the FEM's,
+    computed or loaded from the cache."""
+    path = task.params_file(backend)
+    record = load_params_file(path)
+    references = []
+    for key, held_out in (("reference", False), ("validation_reference", True)):
+        if record.get(key):
+            trajectory = load_reference(path.parent / record[key])
+            if reference_digest(trajectory) != record[f"{key}_sha256"]:
+                raise ValueError(f"{path}: its {key} file does not match its sha256")
+        else:
+            trajectory = fem_reference(task, dt, held_out=held_out)
+        references.append(trajectory)
+    return references[0], references[1]
+
+
 def revalidate(
     task: Task, backend: str, note: str, out: str | Path | None = None, dt: float = 0.01
 ) -> CalibrationResult:
@@ -519,16 +539,7 @@ def revalidate(
     """
     path = task.params_file(backend)
     record = load_params_file(path)
-    references = []
-    for key, held_out in (("reference", False), ("validation_reference", True)):
-        if record.get(key):
-            trajectory = load_reference(path.parent / record[key])
-            if reference_digest(trajectory) != record[f"{key}_sha256"]:
-                raise ValueError(f"{path}: its {key} file does not match its sha256")
-        else:
-            trajectory = fem_reference(task, dt, held_out=held_out)
-        references.append(trajectory)
-    reference, validation = references
+    reference, validation = record_references(task, backend, dt)
     names = {f.name for f in fields(CalibrationResult)}
     result = CalibrationResult(**{k: v for k, v in record.items() if k in names})
     params, nominal = record["params"], nominal_params(task.design)

@@ -839,7 +839,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     for run_id, error in result.failed.items():
         print(f"failed     {run_id}: {error}", file=sys.stderr)
-    ran = {config.run_id for config in suite.runs()}  # not another suite's in the folder
+    ran = {config.run_id for config in suite.units()}  # not another suite's in the folder
     records = [r for r in store.read_records(out)[0] if r["run_id"] in ran]
     if records:
         md, png = leaderboard.write(records, out)

@@ -34,7 +34,15 @@ TINY = Suite(
             agents=(AgentSpec("sb3-ppo"), AgentSpec("random")),
         ),
     ),
-    budget=Budget(eval_episodes=1, transfer_episodes=1, transfer_steps=1),
+    budget=Budget(
+        eval_episodes=1,
+        transfer_episodes=1,
+        transfer_steps=1,
+        speed_steps=2,
+        speed_repeats=1,
+        speed_fem_steps=1,
+    ),
+    measurements=("speed", "calibration"),
 )
 
 
@@ -109,10 +117,10 @@ def bench_command(suite_file: Path, out: Path) -> list[str]:
 
 def test_the_suite_runs_end_to_end_into_a_table_and_a_plot(finished):
     assert sorted(p.stem for p in (finished / "runs").glob("*.json")) == sorted(
-        run.run_id for run in TINY.runs()
+        run.run_id for run in TINY.units()
     )
     markdown = (finished / "leaderboard.md").read_text()
-    assert markdown.startswith(f"Records: {len(TINY.runs())} runs of suite tiny.")
+    assert markdown.startswith(f"Records: {len(TINY.units())} runs and measurements of suite tiny.")
     (table,) = results_tables(markdown)
     rows = table.splitlines()[2:]
     assert len(rows) == len(TINY.runs())
@@ -120,6 +128,32 @@ def test_the_suite_runs_end_to_end_into_a_table_and_a_plot(finished):
     assert "Wall times" in markdown
     png = (finished / "leaderboard.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+
+def test_the_measurements_give_the_speed_table_and_the_shipped_calibration_errors(finished):
+    from softproxy_bench import registry
+    from softproxy_bench.params import load_params_file
+
+    speed = read(store.record_path(finished, "Trunk-speed"))["metrics"]["speed"]
+    assert {(r["env_id"], r["backend"]) for r in speed} == {
+        ("Trunk-Proxy-v0", "mujoco"),
+        ("Trunk-Proxy-v0", "pybullet"),
+        ("Trunk-FEM-v0", "fem"),
+    }
+    assert all(len(r["rtf"]) == 3 and all(v > 0 for v in r["rtf"]) for r in speed)
+    rows = read(store.record_path(finished, "Trunk-calibration"))["metrics"]["calibration"]
+    assert [r["variant"] for r in rows] == [v.name for v in TINY.variants]
+    # The calibrated proxy against the references its record was fitted to reproduces the
+    # record's own errors; the noise-degraded copy is another proxy.
+    task = registry.load_task("trunk")()
+    shipped = load_params_file(task.params_file("mujoco"))
+    for key in ("optimization_error", "validation_error"):
+        assert rows[0][key] == pytest.approx(shipped[key], rel=1e-6)
+        assert rows[1][key] != pytest.approx(shipped[key], rel=1e-3)
+    markdown = (finished / "leaderboard.md").read_text()
+    assert "| Trunk-FEM-v0 | fem |" in markdown and "0.22 / 0.49 / 0.72" in markdown
+    percent = 100 * shipped["validation_error"] / task.characteristic_length
+    assert "| calibrated-mujoco | mujoco |" in markdown and f"({percent:.1f} %)" in markdown
 
 
 def test_records_carry_config_seeds_versions_commit_machine_and_series(finished):
@@ -152,8 +186,10 @@ def test_a_learned_run_gets_a_frugality_row_and_a_partial_suite_says_so(finished
     record["config"]["suite"] = "paper"
     record["stage_wall_s"]["train"] = 12.0
     markdown = leaderboard.markdown([record])
-    total = len(SUITES["paper"].runs())
-    assert markdown.startswith(f"Records: 1 of the paper suite's {total} runs (partial).")
+    total = len(SUITES["paper"].units())
+    assert markdown.startswith(
+        f"Records: 1 of the paper suite's {total} runs and measurements (partial)."
+    )
     transfer = round(record["stage_wall_s"]["transfer"])
     row = f"| calibrated-mujoco | sb3-ppo (1000 steps) | 0 | 1000 | 12 | {transfer} |"
     assert row in markdown.split("Frugality")[1]
@@ -172,14 +208,14 @@ def test_a_killed_runner_keeps_finished_runs_and_resumes_to_the_same_table(
     runner.send_signal(signal.SIGKILL)
     runner.wait()
     kept = digests(out)
-    assert 1 <= len(kept) < len(TINY.runs())  # killed mid-suite
+    assert 1 <= len(kept) < len(TINY.units())  # killed mid-suite
 
     done = subprocess.run(bench_command(suite_file, out), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    assert f"{len(kept)} of {len(TINY.runs())} runs already finished" in done.stderr
+    assert f"{len(kept)} of {len(TINY.units())} runs already finished" in done.stderr
     after = digests(out)
     assert {name: after[name] for name in kept} == kept  # untouched: same mtime and bytes
-    assert len(after) == len(TINY.runs())
+    assert len(after) == len(TINY.units())
     expected = results_tables((finished / "leaderboard.md").read_text())
     assert results_tables((out / "leaderboard.md").read_text()) == expected
 
@@ -202,7 +238,7 @@ def test_a_corrupt_record_is_reported_by_name_and_redone(tmp_path, suite_file, f
     captured = capsys.readouterr()
     assert f"redoing: {victim}: is no valid JSON" in captured.err
     assert f"redoing: {stray}: is a partial record" in captured.err
-    assert f"1 runs done, {len(TINY.runs()) - 1} already finished" in captured.out
+    assert f"1 runs done, {len(TINY.units()) - 1} already finished" in captured.out
     assert not stray.exists()
     assert isinstance(store.read_record(victim), dict)
     assert {k: v for k, v in digests(out).items() if k != victim.name} == others
@@ -263,7 +299,7 @@ def test_the_ray_executor_runs_the_suite_into_the_local_executors_records(finish
     ray = pytest.importorskip("ray")
     assert not ray.is_initialized()  # the runner shut down the Ray it started
     assert sorted(digests(on_ray)) == sorted(digests(finished))
-    for config in TINY.runs():
+    for config in TINY.units():
         local, remote = (read(store.record_path(out, config.run_id)) for out in (finished, on_ray))
         assert comparable(remote) == comparable(local)
 
@@ -278,14 +314,17 @@ def test_a_rerun_on_ray_skips_finished_runs_redoes_a_missing_one_and_reports_fai
     missing.unlink()
     kept = digests(out)
     grid = dataclasses.replace(TINY.grids[0], variants=(*TINY.variants, BROKEN))
-    suite = dataclasses.replace(TINY, grids=(grid,))
+    suite = dataclasses.replace(TINY, grids=(grid,), measurements=())
     suite_file = tmp_path / "broken.json"
     suite_file.write_text(json.dumps(suite.as_dict()))
 
+    ids = {config.run_id for config in suite.units()}
+    ran = sum(Path(name).stem in ids for name in kept)  # not the measurements' records
+
     assert cli.main([*bench_argv(suite_file, out), "--executor", "ray", "--workers", "1"]) == 1
     captured = capsys.readouterr()
-    assert f"{len(kept)} of {len(suite.runs())} runs already finished" in captured.err
-    assert f"1 runs done, {len(kept)} already finished, 2 failed" in captured.out
+    assert f"{ran} of {len(suite.units())} runs already finished" in captured.err
+    assert f"1 runs done, {ran} already finished, 2 failed" in captured.out
     for config in suite.runs():
         if config.variant == BROKEN:
             assert f"run {config.run_id} failed: BackendNotFound: unknown proxy" in captured.err

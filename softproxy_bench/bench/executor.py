@@ -33,7 +33,7 @@ from softproxy_bench import registry
 from softproxy_bench.bench import store
 from softproxy_bench.bench.episodes import task_name
 from softproxy_bench.bench.run import PROGRESS_STAGES, Progress, execute
-from softproxy_bench.bench.suite import RunConfig, Suite
+from softproxy_bench.bench.suite import RunConfig, Suite, Unit, unit_from_dict
 
 __all__ = ["EXECUTORS", "BenchResult", "ExecutorUnavailable", "plan", "run_suite"]
 
@@ -55,22 +55,22 @@ class BenchResult:
     problems: list[store.Problem] = field(default_factory=list)
 
 
-def _same(config: RunConfig, recorded: dict[str, Any]) -> bool:
+def _same(config: Unit, recorded: dict[str, Any]) -> bool:
     """Whether a record's configuration is ``config``, read with today's defaults (a field
     added since, at its default, changes no run)."""
     try:
-        return RunConfig.from_dict(recorded) == config
+        return unit_from_dict(recorded) == config
     except (KeyError, TypeError, ValueError):
         return False
 
 
-def plan(suite: Suite, out: Path) -> tuple[list[RunConfig], list[RunConfig], list[store.Problem]]:
+def plan(suite: Suite, out: Path) -> tuple[list[Unit], list[Unit], list[store.Problem]]:
     """(finished runs, runs to do, problems): a run is finished when its record reads
     back whole with the run's configuration; a problem (a partial or corrupt record, one
     of another configuration) puts its run among those to do."""
     finished, todo = [], []
     problems = [store.Problem(p, "is a partial record") for p in store.stray_temporaries(out)]
-    for config in suite.runs():
+    for config in suite.units():
         path = store.record_path(out, config.run_id)
         found = store.read_record(path, functools.partial(_same, config)) if path.exists() else None
         if isinstance(found, store.Problem):
@@ -100,7 +100,7 @@ def _check_suite(suite: Suite) -> None:
             raise KeyError(f"suite {suite.name!r}: no agent {agent.name!r}; have {sorted(agents)}")
 
 
-def _finish(config: RunConfig, out: Path, progress: Progress) -> None:
+def _finish(config: Unit, out: Path, progress: Progress) -> None:
     """Execute a run and write its record."""
     record = execute(config, out, progress)
     store.write_record(store.record_path(out, config.run_id), record)
@@ -120,17 +120,18 @@ def _work(config: dict[str, Any], out: str) -> None:
     def report(stage: str, n: int) -> None:
         _worker_queue.put((stage, n))
 
-    _finish(RunConfig.from_dict(config), Path(out), report)
+    _finish(unit_from_dict(config), Path(out), report)
 
 
 class _Bars:
     """A tqdm bar per progress stage and one of finished runs."""
 
-    def __init__(self, todo: list[RunConfig], skipped: int, enabled: bool) -> None:
+    def __init__(self, todo: list[Unit], skipped: int, enabled: bool) -> None:
+        runs = [c for c in todo if isinstance(c, RunConfig)]  # a measurement: one step
         totals = {
-            "train": sum(c.agent.timesteps is not None for c in todo),
-            "proxy": sum(c.budget.eval_episodes for c in todo),
-            "transfer": sum(c.budget.transfer_episodes for c in todo),
+            "train": sum(c.agent.timesteps is not None for c in runs),
+            "proxy": sum(c.budget.eval_episodes for c in runs),
+            "transfer": sum(c.budget.transfer_episodes for c in runs),
         }
         self.runs = tqdm(
             total=len(todo) + skipped,
@@ -237,13 +238,13 @@ def run_suite(
     return result
 
 
-def _pool(todo: list[RunConfig], out: Path, workers: int, bars: _Bars, result: BenchResult):
+def _pool(todo: list[Unit], out: Path, workers: int, bars: _Bars, result: BenchResult):
     context = multiprocessing.get_context("spawn")
     events = context.Queue()
     with ProcessPoolExecutor(
         max_workers=workers, mp_context=context, initializer=_init_worker, initargs=(events,)
     ) as pool:
-        pending: dict[Future, RunConfig] = {
+        pending: dict[Future, Unit] = {
             pool.submit(_work, config.as_dict(), str(out)): config for config in todo
         }
         while pending:
@@ -272,11 +273,11 @@ def _ray_work(config: dict[str, Any], out: str, events: Any) -> dict[str, Any]:
     def report(stage: str, n: int) -> None:
         events.put((stage, n))
 
-    return execute(RunConfig.from_dict(config), Path(out), report)
+    return execute(unit_from_dict(config), Path(out), report)
 
 
 def _on_ray(
-    todo: list[RunConfig],
+    todo: list[Unit],
     out: Path,
     workers: int,
     address: str | None,
@@ -316,7 +317,7 @@ def _start_ray(ray: Any, address: str | None, workers: int) -> None:
 
 
 def _ray_tasks(
-    ray: Any, todo: list[RunConfig], out: Path, workers: int, bars: _Bars, result: BenchResult
+    ray: Any, todo: list[Unit], out: Path, workers: int, bars: _Bars, result: BenchResult
 ) -> None:
     """Keep ``workers`` runs in flight (on a cluster, more CPUs than that may be free) and
     write each one's record as it comes back."""
@@ -325,7 +326,7 @@ def _ray_tasks(
     events = Queue(actor_options={"num_cpus": 0})  # a CPU each goes to the runs
     work = ray.remote(num_cpus=1)(_ray_work)
     waiting = list(reversed(todo))  # popped from the end: in the suite's order
-    pending: dict[Any, RunConfig] = {}
+    pending: dict[Any, Unit] = {}
     while waiting or pending:
         while waiting and len(pending) < workers:
             config = waiting.pop()
@@ -339,7 +340,7 @@ def _ray_tasks(
                 _write_returned(ray, ref, out, config)
 
 
-def _write_returned(ray: Any, ref: Any, out: Path, config: RunConfig) -> None:
+def _write_returned(ray: Any, ref: Any, out: Path, config: Unit) -> None:
     """Write the record that a task returned; a run that raised raises its own error."""
     try:
         record = ray.get(ref)

@@ -4,10 +4,11 @@ Per robot, tables with one row per run, in the same order: the results (proxy an
 success, outcome and return, their gap, the tracking error), which depend on the code and
 the seeds alone; the wall times, which depend on the machine too; and, for the runs that
 learned their policy, the frugality table (what learning cost against what it earned on
-the FEM). The plot has a panel per robot: the outcome (the Trunk's cube–goal distance, the
-Multigait's forward distance) over the first transfer episode of each run that learned
-its policy (of every run where none did), the FEM solid and the proxy's own episode
-dashed in the same colour.
+the FEM). Then the robot's measurements: the speed table in the paper's layout and the
+proxy variants' errors against the FEM. The plot has a panel per robot: the outcome (the
+Trunk's cube–goal distance, the Multigait's forward distance) over the first transfer
+episode of each run that learned its policy (of every run where none did), the FEM solid
+and the proxy's own episode dashed in the same colour.
 """
 
 from __future__ import annotations
@@ -146,11 +147,11 @@ def _count(records: list[dict[str, Any]]) -> str:
     for name in sorted({r["config"]["suite"] for r in records}):
         n = sum(r["config"]["suite"] == name for r in records)
         if name in SUITES:
-            total = len(SUITES[name].runs())
+            total = len(SUITES[name].units())
             state = "complete" if n >= total else "partial"
-            parts.append(f"{n} of the {name} suite's {total} runs ({state})")
+            parts.append(f"{n} of the {name} suite's {total} runs and measurements ({state})")
         else:
-            parts.append(f"{n} runs of suite {name}")
+            parts.append(f"{n} runs and measurements of suite {name}")
     return "Records: " + "; ".join(parts) + "."
 
 
@@ -166,16 +167,93 @@ def _budget(records: list[dict[str, Any]]) -> str:
     )
 
 
+def _is_run(record: dict[str, Any]) -> bool:
+    """A policy's run (not a measurement)."""
+    return "agent" in record["config"]
+
+
+def _rtf(value: float | None) -> str:
+    return "refused" if value is None else f"{value:.3g}"
+
+
+def _speed(record: dict[str, Any]) -> list[str]:
+    from softproxy_bench.bench.measure import SPEED_DTS
+
+    header = ["model", "backend", *(f"dt = {dt} s" for dt in SPEED_DTS), "env steps", "paper"]
+    rows = [
+        [
+            row["env_id"],
+            row["backend"],
+            *(_rtf(v) for v in row["rtf"]),
+            f"{row['steps']} (best of {row['repeats']})",
+            " / ".join(str(v) for v in row["paper"] or ()) or "–",
+        ]
+        for row in record["metrics"]["speed"]
+    ]
+    refused = [
+        f"- {r['env_id']} on {r['backend']} at dt = {dt} s: {why}"
+        for r in record["metrics"]["speed"]
+        for dt, why in r["refused"].items()
+    ]
+    return _table(header, rows) + (["", *refused] if refused else [])
+
+
+def _calibration(record: dict[str, Any]) -> list[str]:
+    header = ["variant", "backend", "calibration trajectory (mm, % of length)"]
+    header += ["held-out trajectory (mm, % of length)"]
+    rows = []
+    for row in record["metrics"]["calibration"]:
+        length = row["characteristic_length"]
+        cells = [
+            f"{_mm(row[k])} ({100 * row[k] / length:.1f} %)"
+            for k in ("optimization_error", "validation_error")
+        ]
+        rows.append([row["variant"], row["backend"], *cells])
+    return _table(header, rows)
+
+
+def _measurements(records: list[dict[str, Any]]) -> list[str]:
+    lines: list[str] = []
+    for record in sorted(records, key=lambda r: r["config"]["kind"], reverse=True):
+        kind = record["config"]["kind"]
+        if kind == "speed":
+            lines += [
+                f"Real-time factor (simulated over wall time; {_machine([record])}, sharing "
+                "it with the suite's other work), the paper's layout:",
+                "",
+                *_speed(record),
+                "",
+            ]
+        else:
+            lines += [
+                "Proxy error against the FEM: mean surface-point distance over the "
+                "snapshots of the calibration trajectory and of the held-out one:",
+                "",
+                *_calibration(record),
+                "",
+            ]
+    return lines
+
+
 def markdown(records: list[dict[str, Any]]) -> str:
     """The leaderboard's markdown: how many runs; per robot its results table, its wall
-    times and, for runs that learned, its frugality table."""
+    times, for runs that learned its frugality table, and its measurements (speed,
+    calibration errors)."""
     lines: list[str] = [_count(records), ""]
-    for robot, group in _robots(records).items():
-        lines += [f"## {robot}", "", _budget(group), "", *_results(group), ""]
-        lines += [f"Wall times ({_machine(group)}):", "", *_walls(group), ""]
-        if learned := _learned(group):
-            lines += ["Frugality: learning's cost against the FEM result:", ""]
-            lines += [*_frugality(learned), ""]
+    runs = _robots([r for r in records if _is_run(r)])
+    measured: dict[str, list[dict[str, Any]]] = {}
+    for record in records:
+        if not _is_run(record):
+            measured.setdefault(record["config"]["robot"], []).append(record)
+    for robot in sorted(set(runs) | set(measured)):
+        lines += [f"## {robot}", ""]
+        if group := runs.get(robot):
+            lines += [_budget(group), "", *_results(group), ""]
+            lines += [f"Wall times ({_machine(group)}):", "", *_walls(group), ""]
+            if learned := _learned(group):
+                lines += ["Frugality: learning's cost against the FEM result:", ""]
+                lines += [*_frugality(learned), ""]
+        lines += _measurements(measured.get(robot, []))
     return "\n".join(lines)
 
 
@@ -186,7 +264,7 @@ def _machine(records: list[dict[str, Any]]) -> str:
 
 def plot(records: list[dict[str, Any]], path: str | Path) -> Path:
     """The PNG of the outcome over each run's first transfer episode (module docstring)."""
-    robots = _robots(records)
+    robots = _robots([r for r in records if _is_run(r)])
     fig, axes = plt.subplots(1, len(robots), figsize=(6.5 * len(robots), 4.2), squeeze=False)
     for ax, (robot, group) in zip(axes[0], robots.items(), strict=True):
         key = group[0]["metrics"]["outcome_key"]

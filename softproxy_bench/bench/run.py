@@ -32,7 +32,7 @@ from softproxy_bench.bench.episodes import (
     task_name,
     transfer_id,
 )
-from softproxy_bench.bench.suite import RunConfig
+from softproxy_bench.bench.suite import MeasureConfig, RunConfig, Unit
 
 __all__ = ["PROGRESS_STAGES", "Progress", "execute"]
 
@@ -168,9 +168,39 @@ def _transfer(
     return episodes
 
 
-def execute(config: RunConfig, out: Path, progress: Progress = _quiet) -> dict[str, Any]:
-    """Run ``config``'s stages (module docstring); return its record, unwritten. ``out``
-    holds a learner's training files; ``progress(stage, n)`` hears of ``n`` units done."""
+def _provenance(config: Unit) -> dict[str, Any]:
+    """What every record states about how it was made."""
+    return {
+        "format": store.RECORD_FORMAT,
+        "run_id": config.run_id,
+        "config": config.as_dict(),
+        "versions": store.package_versions(),
+        "commit": store.git_commit(),
+        "machine": store.machine(),
+    }
+
+
+def _measurement(config: MeasureConfig) -> dict[str, Any]:
+    from softproxy_bench.bench import measure
+
+    begin = time.perf_counter()
+    metrics = measure.measure(config)
+    wall = time.perf_counter() - begin
+    return _provenance(config) | {
+        "seeds": {},
+        "wall_time_s": wall,
+        "stage_wall_s": {config.kind: wall},
+        "metrics": metrics,
+        "series": [],
+    }
+
+
+def execute(config: Unit, out: Path, progress: Progress = _quiet) -> dict[str, Any]:
+    """Run ``config``'s stages (module docstring), or take its measurement
+    (:mod:`~softproxy_bench.bench.measure`); return its record, unwritten. ``out`` holds a
+    learner's training files; ``progress(stage, n)`` hears of ``n`` units done."""
+    if isinstance(config, MeasureConfig):
+        return _measurement(config)
     begin = time.perf_counter()
     name = task_name(config.robot)
     task = registry.load_task(name)
@@ -198,19 +228,13 @@ def execute(config: RunConfig, out: Path, progress: Progress = _quiet) -> dict[s
         {"seed": e["seed"], "proxy": e["proxy"].pop("series"), "fem": e["fem"].pop("series")}
         for e in episodes
     ]
-    return {
-        "format": store.RECORD_FORMAT,
-        "run_id": config.run_id,
-        "config": config.as_dict(),
+    return _provenance(config) | {
         "seeds": {
             "run": config.seed,
             "noise": config.variant.noise_seed,
             "proxy_episodes": [budget.eval_seed + i for i in range(budget.eval_episodes)],
             "transfer_episodes": [e["seed"] for e in episodes],
         },
-        "versions": store.package_versions(),
-        "commit": store.git_commit(),
-        "machine": store.machine(),
         "wall_time_s": time.perf_counter() - begin,
         "stage_wall_s": walls,
         "metrics": {

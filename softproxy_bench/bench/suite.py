@@ -18,16 +18,20 @@ from typing import Any
 __all__ = [
     "CALIBRATED_MUJOCO",
     "CALIBRATED_PYBULLET",
+    "MEASUREMENTS",
     "NOMINAL_MUJOCO",
     "PAPER_NOISE_LEVELS",
     "SUITES",
     "AgentSpec",
     "Budget",
     "Grid",
+    "MeasureConfig",
     "ProxyVariant",
     "RunConfig",
     "Suite",
+    "Unit",
     "degraded",
+    "unit_from_dict",
 ]
 
 
@@ -133,6 +137,8 @@ class Budget:
         dt: time step of every model, s.
         fem_options: keywords of the FEM backend (a mesh ``resolution``).
         n_envs: parallel envs of a training run.
+        speed_steps: env steps of one speed measurement of a proxy (best of
+            ``speed_repeats``); ``speed_fem_steps``: of the FEM (one run).
     """
 
     eval_episodes: int = 10
@@ -142,6 +148,9 @@ class Budget:
     dt: float = 0.01
     fem_options: dict[str, Any] = field(default_factory=dict)
     n_envs: int = 1
+    speed_steps: int = 50
+    speed_repeats: int = 3
+    speed_fem_steps: int = 7
 
 
 @dataclass(frozen=True)
@@ -175,6 +184,53 @@ class RunConfig:
             seed=data["seed"],
             budget=Budget(**data["budget"]),
         )
+
+
+#: What a suite can measure once per robot (:mod:`softproxy_bench.bench.measure`).
+MEASUREMENTS = ("speed", "calibration")
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """One measurement of a suite for one robot: ``speed`` (its IDs × backends) or
+    ``calibration`` (the suite's proxy variants of the robot against the FEM)."""
+
+    suite: str
+    kind: str
+    robot: str
+    variants: tuple[ProxyVariant, ...]
+    budget: Budget
+
+    def __post_init__(self) -> None:
+        if self.kind not in MEASUREMENTS:
+            raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {self.kind!r}")
+
+    @property
+    def run_id(self) -> str:
+        """``Trunk-speed``, ``Multigait-calibration``."""
+        return f"{self.robot}-{self.kind}"
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MeasureConfig:
+        return cls(
+            suite=data["suite"],
+            kind=data["kind"],
+            robot=data["robot"],
+            variants=tuple(ProxyVariant(**v) for v in data["variants"]),
+            budget=Budget(**data["budget"]),
+        )
+
+
+#: What a suite executes: a policy's run or a measurement.
+Unit = RunConfig | MeasureConfig
+
+
+def unit_from_dict(data: dict[str, Any]) -> Unit:
+    """A run's or a measurement's configuration from its dict (a record's ``config``)."""
+    return MeasureConfig.from_dict(data) if "kind" in data else RunConfig.from_dict(data)
 
 
 @dataclass(frozen=True)
@@ -212,6 +268,7 @@ class Suite:
     grids: tuple[Grid, ...]
     budget: Budget = field(default_factory=Budget)
     robot_budgets: dict[str, Budget] = field(default_factory=dict)
+    measurements: tuple[str, ...] = ()
 
     @property
     def robots(self) -> tuple[str, ...]:
@@ -244,6 +301,28 @@ class Suite:
             raise ValueError(f"suite {self.name!r} names two runs alike: {sorted(ids)}")
         return runs
 
+    def measures(self) -> list[MeasureConfig]:
+        """Each of ``measurements`` for each robot, with the robot's variants."""
+        return [
+            MeasureConfig(
+                self.name,
+                kind,
+                robot,
+                _union(v for grid in self.grids if robot in grid.robots for v in grid.variants),
+                self.robot_budgets.get(robot, self.budget),
+            )
+            for robot in self.robots
+            for kind in self.measurements
+        ]
+
+    def units(self) -> list[Unit]:
+        """The runs, then the measurements; IDs are unique."""
+        units = [*self.runs(), *self.measures()]
+        ids = [unit.run_id for unit in units]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"suite {self.name!r} names two units alike: {sorted(ids)}")
+        return units
+
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -264,6 +343,7 @@ class Suite:
             grids=grids,
             budget=Budget(**rest.pop("budget", {})),
             robot_budgets={k: Budget(**v) for k, v in rest.pop("robot_budgets", {}).items()},
+            measurements=tuple(rest.pop("measurements", ())),
             **rest,
         )
 
@@ -274,7 +354,8 @@ PAPER_NOISE_LEVELS = (0.001, 0.01, 0.05, 0.1)
 
 #: About a minute on 2 cores: the Trunk's shipped policy and scripted push on the
 #: calibrated MuJoCo proxy and a 10 % noise-degraded copy, scored on two goals, then one
-#: transfer episode of 10 env steps (3 s) on the FEM each.
+#: transfer episode of 10 env steps (3 s) on the FEM each; the Trunk's speed table (10
+#: proxy env steps, 2 FEM ones) and its variants' calibration errors.
 SMOKE = Suite(
     name="smoke",
     grids=(
@@ -284,7 +365,15 @@ SMOKE = Suite(
             agents=(AgentSpec("sb3-ppo"), AgentSpec("scripted")),
         ),
     ),
-    budget=Budget(eval_episodes=2, transfer_episodes=1, transfer_steps=10),
+    budget=Budget(
+        eval_episodes=2,
+        transfer_episodes=1,
+        transfer_steps=10,
+        speed_steps=10,
+        speed_repeats=1,
+        speed_fem_steps=2,
+    ),
+    measurements=MEASUREMENTS,
 )
 
 _LEARNED = AgentSpec("sb3-ppo", timesteps=100_000)
@@ -299,7 +388,8 @@ _LEARNED_ON_FEM = AgentSpec("sb3-ppo", timesteps=4_000, trained_on="fem")
 #: noise-degraded copy of the calibrated MuJoCo proxy (the paper's levels, two noise
 #: seeds); and the Trunk's direct-FEM baseline, the same recipe with 4 000 env steps on
 #: the FEM. 50 proxy goals; 5 full FEM transfer episodes of the Trunk, 1 of the Multigait
-#: (its start is deterministic). 41 runs.
+#: (its start is deterministic). 41 runs, and each robot's speed table and its variants'
+#: calibration errors.
 PAPER = Suite(
     name="paper",
     grids=(
@@ -317,6 +407,7 @@ PAPER = Suite(
     ),
     budget=Budget(eval_episodes=50, transfer_episodes=5, n_envs=2),
     robot_budgets={"Multigait": Budget(eval_episodes=50, transfer_episodes=1, n_envs=2)},
+    measurements=MEASUREMENTS,
 )
 
 #: For a cluster (``--executor ray``): the paper's study with both learners, three
@@ -351,6 +442,7 @@ FULL = Suite(
     ),
     budget=Budget(eval_episodes=50, transfer_episodes=20, n_envs=2),
     robot_budgets={"Multigait": Budget(eval_episodes=50, transfer_episodes=3, n_envs=2)},
+    measurements=MEASUREMENTS,
 )
 
 SUITES: dict[str, Suite] = {suite.name: suite for suite in (SMOKE, PAPER, FULL)}
