@@ -12,13 +12,14 @@ at the joint, with the E·I about that hinge's axis (a rectangular section has t
   child beam continues its parent in line;
 - none on a floating design's root segment: it is the free body the others hang from.
 
-Damping is ``damping_time · k``. Pre-curvature: the spring law is linear in θ − θ_rest,
-so a curvature κ of a bending DoF moves a hinge's rest angle by κ·Σ w·(n · a) over the
-shares (owner beam, w m) of beam length the hinge spans: its own segment inside a beam,
-half of it at a root or kink, half a segment of each beam at an in-line junction (the
-parent's counted backward from its start when the child leaves from there). n = t ×
-toward is the owner DoF's bending axis and a the hinge's, both in world; with no load the
-frames then lie on the circular arc of curvature κ.
+Damping is ``damping_time · k``; a step that integrates the spring (partly) explicitly
+has a largest stable length (:func:`damping_step_limit`). Pre-curvature: the spring law
+is linear in θ − θ_rest, so a curvature κ of a bending DoF moves a hinge's rest angle by
+κ·Σ w·(n · a) over the shares (owner beam, w m) of beam length the hinge spans: its own
+segment inside a beam, half of it at a root or kink, half a segment of each beam at an
+in-line junction (the parent's counted backward from its start when the child leaves
+from there). n = t × toward is the owner DoF's bending axis and a the hinge's, both in
+world; with no load the frames then lie on the circular arc of curvature κ.
 """
 
 from __future__ import annotations
@@ -31,7 +32,27 @@ import numpy as np
 from softproxy_bench.design import Beam, RobotDesign
 from softproxy_bench.skeleton import Skeleton
 
-__all__ = ["Hinge", "segment_hinges"]
+__all__ = ["DAMPING_STEP_LIMIT", "Hinge", "damping_step_limit", "segment_hinges"]
+
+#: The largest step of an explicitly integrated hinge spring, in damping times τ: at 2τ
+#: an overdamped hinge's relaxation stops decaying (it swings across its rest angle for
+#: ever), beyond it grows; the margin keeps a decay.
+DAMPING_STEP_LIMIT = 1.9
+
+
+def damping_step_limit(damping_time: float, theta: float = 0.0) -> float:
+    """The largest step h, s, at which a hinge of damping time τ (s) still relaxes, its
+    damping implicit and its stiffness weighted θ in the implicit solve (0: explicit, as
+    MuJoCo's ``implicitfast``; 1: backward Euler).
+
+    Overdamped (the hinge's inertia negligible against C·h), each step scales the angle
+    by 1 − h / (τ + θ·h), which stays in (−1, 1) while h (1 − 2θ) < 2τ: the bound
+    2τ / (1 − 2θ) for θ < 1/2, none from θ = 1/2 on. Returned with the margin
+    :data:`DAMPING_STEP_LIMIT` / 2 (inf where there is no bound).
+    """
+    if theta >= 0.5:
+        return float("inf")
+    return DAMPING_STEP_LIMIT * damping_time / (1.0 - 2.0 * theta)
 
 
 @dataclass(frozen=True)

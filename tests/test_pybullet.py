@@ -199,3 +199,24 @@ def test_time_step_limits_follow_the_parameters():
     assert time_step_limit(walker, scene, softer)[0] < limit
     with pytest.raises(ValueError, match=r"dt = 0.6 s exceeds .*: a soft contact's sink"):
         PybulletProxy(walker, scene, dt=0.6)
+
+
+def test_the_hinge_springs_explicit_part_bounds_the_step_below_theta_one_half():
+    """Overdamped, a step scales a hinge's angle by 1 − h / (τ + θh): it stops decaying at
+    h = 2τ / (1 − 2θ), so that bound (with its margin) limits dt for θ < 1/2 and nothing
+    does from θ = 1/2 on."""
+    beams = tuple(dataclasses.replace(b, damping_time=0.001) for b in trunk_design().beams)
+    design, scene = dataclasses.replace(trunk_design(), beams=beams), trunk_scene()
+    for theta in (0.0, 0.25):
+        params = PybulletParams(implicit_stiffness=theta)
+        limit, reason = time_step_limit(design, scene, params)
+        h = limit / params.substeps
+        assert h == pytest.approx(1.9 * 0.001 / (1 - 2 * theta)) and "hinge springs" in reason
+        assert abs(1 - h / (0.001 + theta * h)) < 1  # still decays
+        bound = h * 2 / 1.9  # 2τ / (1 − 2θ): the angle flips sign undamped
+        assert 1 - bound / (0.001 + theta * bound) == pytest.approx(-1)
+        with pytest.raises(ValueError, match=r"hinge springs' explicit part"):
+            PybulletProxy(design, scene, dt=1.01 * limit, params=params)
+    for theta in (0.5, 1.0):
+        _, reason = time_step_limit(design, scene, PybulletParams(implicit_stiffness=theta))
+        assert "ramp" in reason

@@ -131,8 +131,8 @@ class PybulletParams:
         substeps: engine steps per ``dt``, each with its own implicit spring solve.
         solver_iterations: pybullet's contact solver iterations per engine step.
         implicit_stiffness: θ; 1 integrates the joint springs by backward Euler
-            (stable at any dt), 0 only the damping, as MuJoCo's ``implicitfast``
-            (stable while damping_time > dt / 2).
+            (stable at any dt), 0 only the damping, as MuJoCo's ``implicitfast``; below
+            1/2 the step is bounded (:func:`~softproxy_bench.hinges.damping_step_limit`).
         contact_armature: scale of the rotational inertia each link carries for the
             contact solver, in units of its joint's implicit terms hC + θh²K; 0 turns
             it off (and the shadow client with it). A floating design carries none

@@ -94,6 +94,7 @@ from softproxy_bench.backends.pybullet.builder import (
 from softproxy_bench.backends.pybullet.builder import SOLVER_RESIDUAL as SOLVER_RESIDUAL
 
 from softproxy_bench.design import RobotDesign, Scene
+from softproxy_bench.hinges import DAMPING_STEP_LIMIT, damping_step_limit
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import SkinnedProxy, orthonormal_frame
 from softproxy_bench.vectors import cross
@@ -136,8 +137,9 @@ def time_step_limit(
     - a floating design's soft floor contacts (solved with the springs, ρ > 0): the engine
       step h at which the sink ρ·g·h·max(contact_time, h) under the body's own weight
       reaches the smallest frame radius (the neutral fibre at the floor);
-    - with θ < 1, twice the shortest hinge damping time (the stiffness explicit, as
-      MuJoCo's ``implicitfast``); θ = 1 is stable at any step.
+    - with θ < 1/2, the hinge springs' explicit part (:func:`damping_step_limit`): the
+      step at which the shortest damping time's relaxation stops decaying, with a
+      margin; from θ = 1/2 on (backward Euler at 1) it is stable at any step.
 
     pybullet's own contact solver (a clamped design's capsules) has no time constant to
     derive a limit from; the env's watchdog flags the penetration it lets through.
@@ -160,9 +162,15 @@ def time_step_limit(
                 f"(ρ = {rho:.3g}) reaching the smallest radius, {r * 1e3:.3g} mm",
             )
         )
-    if params.implicit_stiffness < 1:
-        tau = min(beam.damping_time for beam in design.beams)
-        limits.append((2 * steps * tau, "twice the shortest hinge damping time (θ < 1)"))
+    theta, tau = params.implicit_stiffness, min(beam.damping_time for beam in design.beams)
+    if math.isfinite(h := damping_step_limit(tau, theta)):
+        limits.append(
+            (
+                steps * h,
+                f"the hinge springs' explicit part (θ = {theta:.3g}): {DAMPING_STEP_LIMIT} / "
+                f"(1 − 2θ) times the shortest hinge damping time τ, {tau:.3g} s",
+            )
+        )
     return min(limits)
 
 
