@@ -11,7 +11,7 @@ import numpy as np
 import psutil
 import pybullet
 import pytest
-from softproxy_bench.backends.pybullet import PybulletParams, PybulletProxy, time_step_limit
+from softproxy_bench.backends.pybullet import PybulletProxy, PybulletSettings, time_step_limit
 from softproxy_bench.tasks.multigait import multigait_design, multigait_scene
 from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 
@@ -107,9 +107,9 @@ def test_divergence_is_reported_never_nan():
 
 
 def test_params_are_a_keyword():
-    params = PybulletParams(solver_iterations=5, contact_armature=0.0)
-    sim = PybulletProxy(trunk_design(), WEIGHTLESS, 0.02, params=params)
-    assert sim.params == params and sim.dt == 0.02 and sim._shadow == -1
+    settings = PybulletSettings(solver_iterations=5, contact_armature=0.0)
+    sim = PybulletProxy(trunk_design(), WEIGHTLESS, 0.02, settings=settings)
+    assert sim.settings == settings and sim.dt == 0.02 and sim._shadow == -1
     sim.step(3)
     assert sim.time == pytest.approx(0.06)
 
@@ -190,12 +190,12 @@ def test_time_step_limits_follow_the_parameters():
     assert limit == pytest.approx(np.min((high - low) / rate)) and "ramp" in reason
     walker, scene = multigait_design(), multigait_scene()
     radius = min(r for b in walker.beams for r in (b.radius_start, b.radius_end))
-    params = PybulletParams()
+    settings = PybulletSettings()
     g = np.linalg.norm(scene.gravity)
-    limit, reason = time_step_limit(walker, scene, params)
-    sink = params.contact_softness * g * limit * max(params.contact_time, limit)
+    limit, reason = time_step_limit(walker, scene, settings)
+    sink = settings.contact_softness * g * limit * max(settings.contact_time, limit)
     assert sink == pytest.approx(radius) and "sink" in reason
-    softer = dataclasses.replace(params, contact_softness=2 * params.contact_softness)
+    softer = dataclasses.replace(settings, contact_softness=2 * settings.contact_softness)
     assert time_step_limit(walker, scene, softer)[0] < limit
     with pytest.raises(ValueError, match=r"dt = 0.6 s exceeds .*: a soft contact's sink"):
         PybulletProxy(walker, scene, dt=0.6)
@@ -208,15 +208,15 @@ def test_the_hinge_springs_explicit_part_bounds_the_step_below_theta_one_half():
     beams = tuple(dataclasses.replace(b, damping_time=0.001) for b in trunk_design().beams)
     design, scene = dataclasses.replace(trunk_design(), beams=beams), trunk_scene()
     for theta in (0.0, 0.25):
-        params = PybulletParams(implicit_stiffness=theta)
-        limit, reason = time_step_limit(design, scene, params)
-        h = limit / params.substeps
+        settings = PybulletSettings(implicit_stiffness=theta)
+        limit, reason = time_step_limit(design, scene, settings)
+        h = limit / settings.substeps
         assert h == pytest.approx(1.9 * 0.001 / (1 - 2 * theta)) and "hinge springs" in reason
         assert abs(1 - h / (0.001 + theta * h)) < 1  # still decays
         bound = h * 2 / 1.9  # 2τ / (1 − 2θ): the angle flips sign undamped
         assert 1 - bound / (0.001 + theta * bound) == pytest.approx(-1)
         with pytest.raises(ValueError, match=r"hinge springs' explicit part"):
-            PybulletProxy(design, scene, dt=1.01 * limit, params=params)
+            PybulletProxy(design, scene, dt=1.01 * limit, settings=settings)
     for theta in (0.5, 1.0):
-        _, reason = time_step_limit(design, scene, PybulletParams(implicit_stiffness=theta))
+        _, reason = time_step_limit(design, scene, PybulletSettings(implicit_stiffness=theta))
         assert "ramp" in reason

@@ -101,7 +101,7 @@ __all__ = [
     "HINGE_MASS",
     "MAX_JOINT_VELOCITY",
     "SOLVER_RESIDUAL",
-    "PybulletParams",
+    "PybulletSettings",
     "armature",
     "build",
 ]
@@ -122,8 +122,9 @@ _ORIGIN = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
-class PybulletParams:
-    """Proxy parameters of the pybullet backend (calibration may tune them).
+class PybulletSettings:
+    """Engine settings of the pybullet backend: its servo gains, steps, solver and contact
+    treatment (not the proxy's physical parameters, which are the design's).
 
     Attributes:
         base_kp: base slide position gain, N/m (MuJoCo's servo).
@@ -161,11 +162,11 @@ class PybulletParams:
     contact_margin: float = 1e-4
 
 
-def armature(design: RobotDesign, params: PybulletParams) -> float:
-    """The contact armature scale the proxy uses: ``params.contact_armature``, 0 for a
+def armature(design: RobotDesign, settings: PybulletSettings) -> float:
+    """The contact armature scale the proxy uses: ``settings.contact_armature``, 0 for a
     floating design, whose free base would carry every link's armature as rotational
     inertia too, many times its own, which no joint term stands for."""
-    return 0.0 if design.floating else params.contact_armature
+    return 0.0 if design.floating else settings.contact_armature
 
 
 @dataclass
@@ -253,13 +254,15 @@ def _floor_friction(design: RobotDesign, scene: Scene) -> float:
 
 
 # World ------------------------------------------------------------------------------------
-def _configure_engine(kw: dict[str, int], scene: Scene, dt: float, params: PybulletParams) -> None:
+def _configure_engine(
+    kw: dict[str, int], scene: Scene, dt: float, settings: PybulletSettings
+) -> None:
     """The engine step dt / substeps (s), the scene's gravity (m/s²) and the contact
     solver's settings."""
-    pybullet.setTimeStep(dt / params.substeps, **kw)
+    pybullet.setTimeStep(dt / settings.substeps, **kw)
     pybullet.setGravity(*scene.gravity, **kw)
     pybullet.setPhysicsEngineParameter(
-        numSolverIterations=params.solver_iterations,
+        numSolverIterations=settings.solver_iterations,
         solverResidualThreshold=SOLVER_RESIDUAL,
         deterministicOverlappingPairs=1,
         **kw,
@@ -410,12 +413,12 @@ class _Chain:
         design: RobotDesign,
         scene: Scene,
         dt: float,
-        params: PybulletParams,
+        settings: PybulletSettings,
     ) -> None:
-        self.kw, self.design, self.params = kw, design, params
+        self.kw, self.design, self.settings = kw, design, settings
         self.skeleton = Skeleton.from_design(design)
-        self.h, self.theta = dt / params.substeps, params.implicit_stiffness
-        self.scale = armature(design, params)
+        self.h, self.theta = dt / settings.substeps, settings.implicit_stiffness
+        self.scale = armature(design, settings)
         self.tip_children = {beam.parent for beam in design.beams if not beam.from_start}
         # Collision shapes as on MuJoCo for a floating design: the floor meets one sphere
         # per frame, the objects the capsules. The Trunk's capsules meet the floor too, as
@@ -447,11 +450,11 @@ class _Chain:
     def add_base_slide(self) -> None:
         """The design's base, if any: a link on a prismatic joint along its axis, driven by
         the servo's gains and carrying its implicit terms as armature mass."""
-        design, params, h, theta = self.design, self.params, self.h, self.theta
+        design, settings, h, theta = self.design, self.settings, self.h, self.theta
         if design.base is None:
             return
         self.origin = self.skeleton.positions[0]
-        base_armature = self.scale * (h * params.base_kv + theta * h * h * params.base_kp)
+        base_armature = self.scale * (h * settings.base_kv + theta * h * h * settings.base_kp)
         self.root_link = self.links.add(
             BASE_MASS + base_armature,
             -1,
@@ -465,7 +468,9 @@ class _Chain:
             0,
         )
         self.base_joint = len(self.links.joints) - 1
-        self.links.add_spring(params.base_kp, params.base_kv, np.zeros(len(design.bending_dofs)))
+        self.links.add_spring(
+            settings.base_kp, settings.base_kv, np.zeros(len(design.bending_dofs))
+        )
 
     def add_beam(self, b: int) -> None:
         """Beam ``b``'s segments, hung from its parent (laid out before it)."""
@@ -761,16 +766,16 @@ def _model(
 
 
 def build(
-    client: int, design: RobotDesign, scene: Scene, dt: float, params: PybulletParams
+    client: int, design: RobotDesign, scene: Scene, dt: float, settings: PybulletSettings
 ) -> _Model:
     """Build the design's proxy and the scene in pybullet client ``client`` for the time
-    step ``dt``, s (``params.substeps`` engine steps each)."""
+    step ``dt``, s (``settings.substeps`` engine steps each)."""
     kw = {"physicsClientId": client}
-    _configure_engine(kw, scene, dt, params)
+    _configure_engine(kw, scene, dt, settings)
     floor_friction = _floor_friction(design, scene)
     floor = _add_floor(kw, scene, floor_friction)
     objects = _add_objects(kw, scene, floor_friction)
-    chain = _Chain(kw, design, scene, dt, params)
+    chain = _Chain(kw, design, scene, dt, settings)
     chain.add_base_slide()
     for b in range(len(design.beams)):
         chain.add_beam(b)

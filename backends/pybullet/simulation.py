@@ -83,7 +83,7 @@ from softproxy_bench.backends.pybullet.builder import HINGE_INERTIA as HINGE_INE
 from softproxy_bench.backends.pybullet.builder import HINGE_MASS as HINGE_MASS
 from softproxy_bench.backends.pybullet.builder import (
     MAX_JOINT_VELOCITY,
-    PybulletParams,
+    PybulletSettings,
     _Model,
     _quiet,
     armature,
@@ -107,7 +107,7 @@ def _connect() -> int:
         return pybullet.connect(pybullet.DIRECT)
 
 
-__all__ = ["PybulletParams", "PybulletProxy", "build", "time_step_limit"]
+__all__ = ["PybulletProxy", "PybulletSettings", "build", "time_step_limit"]
 
 # Bound once: the step loop calls these on every engine step.
 _joint_states = pybullet.getJointStates
@@ -128,7 +128,7 @@ CLOSED = "this pybullet simulation was closed: make a new env"
 
 
 def time_step_limit(
-    design: RobotDesign, scene: Scene, params: PybulletParams | None = None
+    design: RobotDesign, scene: Scene, settings: PybulletSettings | None = None
 ) -> tuple[float, str]:
     """The largest time step dt the proxy takes, s, and what sets it: the tightest of
 
@@ -144,15 +144,15 @@ def time_step_limit(
     pybullet's own contact solver (a clamped design's capsules) has no time constant to
     derive a limit from; the env's watchdog flags the penetration it lets through.
     """
-    params = PybulletParams() if params is None else params
+    settings = PybulletSettings() if settings is None else settings
     low, high, rate = design.configuration_limits()
     ramp = float(np.min((high - low) / rate, initial=math.inf))  # inf: nothing to ramp
     limits = [(ramp, f"the fastest ramp, a DoF's full range at its rate ({ramp:.3g} s)")]
-    steps, rho = params.substeps, params.contact_softness
+    steps, rho = settings.substeps, settings.contact_softness
     g = float(np.linalg.norm(scene.gravity))
     if design.floating and scene.floor is not None and rho > 0 and g > 0:
         radii = [r for beam in design.beams for r in (beam.radius_start, beam.radius_end)]
-        r, tau = min(radii), params.contact_time
+        r, tau = min(radii), settings.contact_time
         # ρ g h max(τ, h) = r: h = r / (ρ g τ) while that is under τ, else √(r / (ρ g)).
         h = r / (rho * g * tau) if r / (rho * g * tau) <= tau else math.sqrt(r / (rho * g))
         limits.append(
@@ -162,7 +162,7 @@ def time_step_limit(
                 f"(ρ = {rho:.3g}) reaching the smallest radius, {r * 1e3:.3g} mm",
             )
         )
-    theta, tau = params.implicit_stiffness, min(beam.damping_time for beam in design.beams)
+    theta, tau = settings.implicit_stiffness, min(beam.damping_time for beam in design.beams)
     if math.isfinite(h := damping_step_limit(tau, theta)):
         limits.append(
             (
@@ -194,15 +194,17 @@ class PybulletProxy(SkinnedProxy):
     Args:
         design, scene: what to build.
         dt: simulation time step, s, at most :func:`time_step_limit`.
-        params: the backend's proxy parameters (:class:`PybulletParams`).
+        settings: the engine's settings (:class:`PybulletSettings`).
     """
 
     fidelity = "proxy"
 
     @staticmethod
-    def max_dt(design: RobotDesign, scene: Scene, params: PybulletParams | None = None) -> float:
+    def max_dt(
+        design: RobotDesign, scene: Scene, settings: PybulletSettings | None = None
+    ) -> float:
         """The largest time step the proxy takes, s (:func:`time_step_limit`)."""
-        return time_step_limit(design, scene, params)[0]
+        return time_step_limit(design, scene, settings)[0]
 
     @staticmethod
     def supports(design: RobotDesign) -> bool:
@@ -217,10 +219,10 @@ class PybulletProxy(SkinnedProxy):
         scene: Scene,
         dt: float = 0.01,
         *,
-        params: PybulletParams | None = None,
+        settings: PybulletSettings | None = None,
     ) -> None:
-        self.params = PybulletParams() if params is None else params
-        check_time_step(dt, *time_step_limit(design, scene, self.params))
+        self.settings = PybulletSettings() if settings is None else settings
+        check_time_step(dt, *time_step_limit(design, scene, self.settings))
         self.design, self.scene = design, scene
         self._dt = float(dt)
         self._client = -1
@@ -232,7 +234,7 @@ class PybulletProxy(SkinnedProxy):
         # The chain without the contact armature, never stepped: its mass matrix and bias
         # are the physical ones the springs are integrated with.
         self._shadow = -1
-        if armature(design, self.params) > 0:
+        if armature(design, self.settings) > 0:
             self._shadow = _connect()
             if self._shadow < 0:
                 raise RuntimeError("pybullet could not open a DIRECT physics client")
@@ -241,7 +243,7 @@ class PybulletProxy(SkinnedProxy):
                 design,
                 Scene(gravity=scene.gravity),
                 self._dt,
-                dataclasses.replace(self.params, contact_armature=0.0),
+                dataclasses.replace(self.settings, contact_armature=0.0),
             ).body
         self.reset()
 
@@ -250,7 +252,7 @@ class PybulletProxy(SkinnedProxy):
         """(Re)build the world in this proxy's client from the design and the scene."""
         kw = {"physicsClientId": self._client}
         pybullet.resetSimulation(**kw)
-        self._model = model = build(self._client, self.design, self.scene, self._dt, self.params)
+        self._model = model = build(self._client, self.design, self.scene, self._dt, self.settings)
         self._kw = kw
         self._joints = model.joints
         self._init_dynamics(model)
@@ -270,8 +272,8 @@ class PybulletProxy(SkinnedProxy):
         self._nb = nb = 6 if model.floating else 0
         self._zeros = [0.0] * (n + nb)
         self._n, self._nn = n + nb, (n + nb) ** 2
-        h = self._dt / self.params.substeps
-        theta = self.params.implicit_stiffness
+        h = self._dt / self.settings.substeps
+        theta = self.settings.implicit_stiffness
         self._h, self._inv_h = h, 1.0 / h
         self._hk = h * model.stiffness
         self._hc = h * model.damping + theta * h * h * model.stiffness
@@ -369,7 +371,7 @@ class PybulletProxy(SkinnedProxy):
         self._frames_changed()
         try:
             for row in drive:
-                for _ in range(self.params.substeps):
+                for _ in range(self.settings.substeps):
                     self._substep(row)
                 self._time += dt
         finally:
@@ -452,10 +454,10 @@ class PybulletProxy(SkinnedProxy):
             (Δv with the contacts, (Jᵀλ, links, world points, world forces λ/h)), or
             (Δv, None) when no sphere is near the floor.
         """
-        model, params, h = self._model, self.params, self._h
+        model, settings, h = self._model, self.settings, self._h
         points, gaps, jac = self._sphere_contacts(com, rotation)
         u = jac @ v_free  # (S, 3): normal, tangents
-        active = gaps + h * np.minimum(u[:, 0], 0.0) < params.contact_margin
+        active = gaps + h * np.minimum(u[:, 0], 0.0) < settings.contact_margin
         if not active.any():
             return dv, None
         jac, u, gaps = jac[active], u[active], gaps[active]
@@ -463,13 +465,13 @@ class PybulletProxy(SkinnedProxy):
         rows = jac.reshape(3 * a, self._n)
         y, _ = _dpotrs(factor, rows.T, lower=1)  # A⁻¹ Jᵀ
         w = (rows @ y).reshape(a, 3, a, 3)
-        target = np.where(gaps > 0.0, -gaps / h, -gaps / max(params.contact_time, h))
+        target = np.where(gaps > 0.0, -gaps / h, -gaps / max(settings.contact_time, h))
         edges = self._edges
         # EᵀWE: [i, k, j, l] = Σ E[p, k] W[i, p, j, q] E[q, l]
         big = ((w @ edges).transpose(0, 2, 3, 1) @ edges).transpose(0, 3, 1, 2)
         big = big.reshape(a * edges.shape[1], -1)
         linear = (u @ edges - target[:, None]).ravel()
-        big[np.diag_indices_from(big)] *= 1.0 + max(params.contact_softness, MIN_SOFTNESS)
+        big[np.diag_indices_from(big)] *= 1.0 + max(settings.contact_softness, MIN_SOFTNESS)
         lower, info = _dpotrf(big, lower=1, clean=1, overwrite_a=1)
         if info != 0:
             raise SimulationDiverged(f"singular contact problem at t = {self._time:.3f} s")
@@ -619,12 +621,12 @@ class PybulletProxy(SkinnedProxy):
             "design": self.design,
             "scene": self.scene,
             "dt": self._dt,
-            "params": self.params,
+            "settings": self.settings,
             "state": (self._time, self._commanded.copy(), self._target.copy(), snapshot),
         }
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["design"], state["scene"], state["dt"], params=state["params"])
+        self.__init__(state["design"], state["scene"], state["dt"], settings=state["settings"])
         self._time, self._commanded, self._target, snapshot = state["state"]
         fd, path = tempfile.mkstemp(suffix=".bullet")
         try:
