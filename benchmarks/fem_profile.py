@@ -26,12 +26,12 @@ import softproxy_bench  # noqa: F401
 
 # (label, module file, function): the phases of CableRobot._substep.
 PHASES = (
-    ("assemble + factor + free motion", "fem/integrator.py", "prepare_step"),
+    ("assemble + factor + free motion", "fem/integrator.py", "begin_step"),
     ("gather constraint rows", "fem/cable_robot.py", "_gather"),
     ("compliance W = h H A⁻¹ Hᵀ", "fem/pgs_constraints.py", "compliance"),
     ("… of which responses A⁻¹ Hᵀ (cached per contact DOF)", "fem/integrator.py", "response"),
     ("projected Gauss–Seidel", "fem/pgs_constraints.py", "solve_pgs"),
-    ("commit", "fem/integrator.py", "finish_step"),
+    ("commit", "fem/integrator.py", "commit"),
 )
 
 

@@ -50,7 +50,7 @@ def run(mesh: TetMesh, material: Material, gravity, solver: str, steps: int):
     rows = np.random.default_rng(0).choice(np.flatnonzero(~fixed), 30, replace=False)
     H = np.zeros((30, 3 * mesh.n_nodes))
     H[np.arange(30), 3 * rows + 2] = 1.0
-    system = sim.prepare_step()
+    system = sim.begin_step()
     start = time.perf_counter()
     system.compliance(H)
     return step_ms, trajectory, 1e3 * (time.perf_counter() - start)

@@ -33,13 +33,13 @@ def slide_on_incline(theta_deg: float, duration: float = 0.4) -> float:
     start = sim.positions[:, 0].mean()
     warm: dict = {}
     for _ in range(round(duration / sim.dt)):
-        system = sim.prepare_step()
+        system = sim.begin_step()
         rows = ConstraintSet(3 * mesh.n_nodes, 0)
         add_floor_contacts(
             rows, floor, nodes, system.free_positions, system.free_velocities, sim.dt, MU, 1e-3
         )
         impulse, *_ = solve_constraints(system, rows, [], [], tol=1e-6, warm_start=warm)
-        sim.finish_step(impulse)
+        system.commit(impulse)
     return sim.positions[:, 0].mean() - start
 
 
@@ -68,7 +68,7 @@ def slide_on_barrier_floor(theta_deg: float, duration: float = 0.4) -> float:
     has no lagged normal impulse to bound friction with."""
     mesh = TetMesh.box(size=(0.02, 0.02, 0.01), cells=(3, 3, 2))
     sim = FEMSimulation(mesh, Material(young=1e6, poisson=0.3, density=1000.0), dt=0.01)
-    A, _ = sim.linearize_step()
+    A = sim.begin_step(solve=False).matrix
     sim.reset()
     contact = FloorContact(mesh.n_nodes, A, sim.dt, make_solver(None), height=0.0, mu=MU)
     theta = np.radians(theta_deg)
@@ -76,11 +76,12 @@ def slide_on_barrier_floor(theta_deg: float, duration: float = 0.4) -> float:
     nodes = np.unique(mesh.boundary_faces())
     start = sim.positions[:, 0].mean()
     for _ in range(round(duration / sim.dt)):
-        A, b = sim.linearize_step()
+        step = sim.begin_step(solve=False)
         x, v = sim.positions, sim.velocities
         candidates = nodes[x[nodes, 2] + sim.dt * v[nodes, 2] < 1e-3]
-        result = contact.solve(A, b, x, v, sim.dt, candidates)
-        sim.finish_step(velocity_change=result.velocity_change)
+        result = contact.solve(step.matrix, step.rhs, x, v, sim.dt, candidates)
+        step.commit(velocity_change=result.velocity_change)
+        contact.commit(result)
     return sim.positions[:, 0].mean() - start
 
 

@@ -13,7 +13,7 @@ Quadratic (10-node) tets: ``mesh = QuadraticTetMesh(TetMesh.box(...))``, the res
 from softproxy_bench.design import Material
 
 from .elasticity import Corotational, ElasticState, StiffnessAssembler, polar_rotations
-from .integrator import FEMSimulation, SimulationDiverged, StepSystem
+from .integrator import FEMSimulation, FEMSnapshot, SimulationDiverged, StepSystem
 from .linsolve import LinearSolver, available_solvers, default_solver, make_solver
 from .mesh import TetMesh
 from .quadratic import QuadraticCorotational, QuadraticStiffnessAssembler
@@ -23,6 +23,7 @@ __all__ = [
     "Corotational",
     "ElasticState",
     "FEMSimulation",
+    "FEMSnapshot",
     "LinearSolver",
     "Material",
     "QuadraticCorotational",

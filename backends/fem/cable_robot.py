@@ -5,7 +5,7 @@ Each step of dt:
 
 1. the commanded cable strokes and base position move toward their targets at the
    design's rate limits; the clamped base face is driven to the base position;
-2. :meth:`FEMSimulation.prepare_step` gives the free (unconstrained) implicit-Euler motion
+2. :meth:`FEMSimulation.begin_step` gives the free (unconstrained) implicit-Euler motion
    and its factorized matrix A; the rigid objects take their free motion too;
 3. constraints are gathered at the free end-of-step state — cables (pull-only,
    ℓ(x) ≤ ℓ₀ − s), contacts of surface nodes with the floor and with the objects, and of
@@ -168,11 +168,10 @@ class CableRobot:
 
     @property
     def time(self) -> float:
-        return self._time
+        return self.fem.time
 
     def reset(self) -> None:
         self.fem.reset()
-        self._time = 0.0
         for body in self.bodies.values():
             body.reset()
         self._commanded = self._ramp.rest()
@@ -323,7 +322,7 @@ class CableRobot:
         self._commanded = self._ramp.ramp(self._commanded, self._target, 1, h)[0]
         offset = self._commanded[-1] * np.asarray(self.design.base.axis, dtype=float)
         self.fem.set_fixed_positions(self._base_rest + offset)
-        system = self.fem.prepare_step()
+        system = self.fem.begin_step()
         x, v = system.free_positions, system.free_velocities
         bodies = list(self.bodies.values())
         motions = [body.free_motion(h) for body in bodies]
@@ -363,12 +362,11 @@ class CableRobot:
             for tag, impulse in self._warm_start.items():
                 if tag[0] == "cable":
                     self.cable_tensions[tag[1]] = impulse[0] / h
-        self.fem.finish_step(velocity_change=velocity_change)
+        system.commit(velocity_change=velocity_change)
         for b, body in enumerate(bodies):
             body.finish(h, rigid_impulse[6 * b : 6 * b + 6])
             if not np.all(np.isfinite(body.pose)):
                 raise SimulationDiverged(f"object {body.box.name!r} pose became non-finite")
-        self._time += h
 
     def skeleton_points(self) -> np.ndarray:
         return self._state_map(self.fem.positions)
@@ -394,21 +392,20 @@ class CableRobot:
     def close(self) -> None:
         """Nothing to release: numpy and scipy objects are freed with the object."""
 
-    # Pickling: rebuild mesh and factorization from the design, carry the state over.
+    # Pickling: rebuild the mesh from the design, carry the state over (the FEM's snapshot
+    # rebuilds its kept factorization).
     _BODY_STATE = ("position", "quaternion", "velocity", "angular_velocity")
 
     def __getstate__(self) -> dict:
         return {
             "args": (self.design, self.scene, self.dt),
             "options": self._options,
-            "fem": (self.fem.positions.copy(), self.fem.velocities.copy()),
-            "factorization": self.fem.factorization_state(),
+            "fem": self.fem.snapshot(),
             "bodies": {
                 name: {key: getattr(body, key).copy() for key in self._BODY_STATE}
                 for name, body in self.bodies.items()
             },
             "robot": {
-                "_time": self._time,
                 "_commanded": self._commanded.copy(),
                 "_target": self._target.copy(),
                 "cable_tensions": self.cable_tensions.copy(),
@@ -418,9 +415,7 @@ class CableRobot:
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(*state["args"], **state["options"])
-        positions, velocities = state["fem"]
-        self.fem.set_state(positions, velocities)
-        self.fem.restore_factorization(state["factorization"])
+        self.fem.restore(state["fem"])
         for name, values in state["bodies"].items():
             for key, value in values.items():
                 setattr(self.bodies[name], key, value)

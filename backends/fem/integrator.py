@@ -10,21 +10,28 @@ tangent stiffness at x, M the lumped mass, C Rayleigh damping. Fixed nodes are e
 the system is solved on the free DOFs only, their coupling to prescribed fixed-node motion
 moved to the right-hand side, with a sparsity pattern built once.
 
-A and K depend on the state only through the element rotations R (the corotational
-K = R K₀ Rᵀ), so :meth:`FEMSimulation.prepare_step` can keep the last factorization while
-no element has turned by more than ``max_rotation_drift`` since it was made: the step is
-then the same linearly implicit Euler with a slightly stale Jacobian (a W-method; the
-forces f(x) stay exact, so its equilibria are unchanged), and the assembly and
-factorization — half a Trunk step — are skipped. :meth:`FEMSimulation.linearize_step`
-keeps A itself by the same rule (for a caller that factors A plus its own terms), skipping
-the assembly. ``max_rotation_drift = 0`` (the default) rebuilds and refactors every step
-as SOFA does.
+One step protocol: :meth:`FEMSimulation.begin_step` linearizes at the current state and
+returns the step in progress, a :class:`StepSystem`; :meth:`StepSystem.commit` adds a
+velocity change (constraint impulses) and commits it; :meth:`FEMSimulation.step` is both
+with none. Constraints (contact, cables) act in between, in one of two ways:
 
-A step is two halves so that constraints (contact, cables) can be added between them:
-:meth:`FEMSimulation.prepare_step` assembles and factors A and returns a
-:class:`StepSystem` (the unconstrained end-of-step velocities, A⁻¹ products and the
-compliance H A⁻¹ Hᵀ), :meth:`FEMSimulation.finish_step` applies generalized impulses and
-commits the state. :meth:`FEMSimulation.step` is both with no impulse.
+- in constraint space (the Trunk's projected Gauss–Seidel): the step factorizes A and
+  solves the free (unconstrained) motion; the compliance H A⁻¹ Hᵀ of constraint rows H
+  (:meth:`StepSystem.compliance`) comes from that factorization;
+- by the caller's own solve of A Δv = b with its terms added to A (the Multigait's floor
+  barrier, ``begin_step(solve=False)``), which may relinearize the step at its iterates
+  (:meth:`StepSystem.relinearize`): implicit Euler solved by Newton's method.
+
+A and K depend on the state only through the element rotations R (the corotational
+K = R K₀ Rᵀ), so a step keeps the last A, and its factorization, while no element has
+turned by more than ``max_rotation_drift`` since it was assembled: the step is then the
+same linearly implicit Euler with a slightly stale Jacobian (a W-method; the forces f(x)
+stay exact, so its equilibria are unchanged), and the assembly and factorization — half a
+Trunk step — are skipped. ``max_rotation_drift = 0`` (the default) rebuilds and refactors
+every step as SOFA does (see :class:`FEMSimulation` for the one exception).
+
+:meth:`FEMSimulation.snapshot` and :meth:`FEMSimulation.restore` save and put back the
+whole state, kept A and factorization included, for a copy to continue bit for bit.
 
 The element follows the mesh: linear tets for a :class:`~.mesh.TetMesh`, quadratic
 (10-node) ones for a :class:`~.quadratic_mesh.QuadraticTetMesh` (:mod:`.quadratic`: one
@@ -37,7 +44,7 @@ Units: m, s, kg, N, Pa. Arrays are node-major: (N, 3), flattened as DOF 3·node 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -52,32 +59,61 @@ from .mesh import TetMesh
 from .quadratic import QuadraticCorotational, QuadraticStiffnessAssembler
 from .quadratic_mesh import QuadraticTetMesh
 
-__all__ = ["FEMSimulation", "SimulationDiverged", "StepSystem"]
+__all__ = ["FEMSimulation", "FEMSnapshot", "SimulationDiverged", "StepSystem"]
 
 
-@dataclass(frozen=True)
 class StepSystem:
-    """The linear system A Δv = b of the step in progress, on the free DOFs.
+    """One implicit-Euler step in progress, from :meth:`FEMSimulation.begin_step`.
+
+    Its linear system A Δv = b lives on the free DOFs. Every velocity change Δv given to
+    the step (:meth:`relinearize`, :meth:`commit`) is added to its base motion
+    (``free_velocities``, ``free_positions``): the free (unconstrained) solution of
+    A Δv = b where the step solved it (``solved``), else Δv = 0 — x₀ + h v₀, the fixed
+    nodes moving to their targets — for a caller that solves A Δv = b itself.
 
     Attributes:
-        matrix: (n_free, n_free) A = (1 + hα) M + (hβ + h²) K, kg.
-        solver: ``matrix``, factorized.
+        matrix: (n_free, n_free) A = (1 + hα) M + (hβ + h²) K, kg: the simulation's own,
+            read-only for the caller (reassembled in place by :meth:`relinearize` and
+            later steps).
+        rhs: (n_free,) b, N·s, of the step's linearization: at the start of the step, or
+            at the last :meth:`relinearize` iterate.
         free_dofs: (n_free,) indices of the free DOFs in the flattened (3N,) DOF vector.
-        free_velocities: (N, 3) end-of-step velocities without constraint impulses, m/s.
-        free_positions: (N, 3) end-of-step positions without constraint impulses, m.
+        free_velocities: (N, 3) the base end-of-step velocities, m/s.
+        free_positions: (N, 3) the base end-of-step positions, m.
         dt: the step h, s.
-        columns: A⁻¹ eⱼ by free-DOF index j, kept while the factorization is; filled by
-            :meth:`response` for rows on at most 3 DOFs (a node's contact rows), so a
-            contact that persists costs no solve until the next refactorization.
+        solved: whether A is factorized and the base motion is the free one (what
+            :meth:`response`, :meth:`compliance`, :meth:`velocity_response` and a commit
+            with impulses need).
     """
 
-    matrix: sp.csr_array
-    solver: LinearSolver
-    free_dofs: np.ndarray
-    free_velocities: np.ndarray
-    free_positions: np.ndarray
-    dt: float
-    columns: dict[int, np.ndarray] = field(default_factory=dict)
+    def __init__(
+        self,
+        simulation: FEMSimulation,
+        matrix: sp.csr_array,
+        rhs: np.ndarray,
+        free_positions: np.ndarray,
+        free_velocities: np.ndarray,
+        solver: LinearSolver,
+        columns: dict[int, np.ndarray],
+        solved: bool,
+    ) -> None:
+        self._simulation = simulation
+        self.matrix = matrix
+        self.rhs = rhs
+        self.free_dofs = simulation.free_dofs
+        self.free_positions = free_positions
+        self.free_velocities = free_velocities
+        self.dt = simulation.dt
+        self.solved = solved
+        self._solver = solver
+        # A⁻¹ eⱼ by free-DOF index j, the simulation's, kept while the factorization is:
+        # filled by response() for rows on at most 3 DOFs (a node's contact rows), so a
+        # contact that persists costs no solve until the next refactorization.
+        self._columns = columns
+
+    def _check_solved(self, what: str) -> None:
+        if not self.solved:
+            raise RuntimeError(f"{what} needs a step begun with solve=True (a factorized A)")
 
     def velocity_response(self, impulses: np.ndarray) -> np.ndarray:
         """End-of-step velocity change A⁻¹ p from generalized impulses p.
@@ -88,16 +124,18 @@ class StepSystem:
         Returns:
             Same shape, m/s; zero on fixed DOFs. Positions change by ``dt`` times this.
         """
+        self._check_solved("velocity_response()")
         impulses = np.asarray(impulses, dtype=float)
         response = np.zeros_like(impulses)
-        response[self.free_dofs] = self.solver.solve(impulses[self.free_dofs])
+        response[self.free_dofs] = self._solver.solve(impulses[self.free_dofs])
         return response
 
     def response(self, jacobian: np.ndarray | sp.sparray) -> np.ndarray:
         """Y = A⁻¹ Hᵀ on the free DOFs: the velocity change per unit impulse of each row.
 
-        Rows on at most 3 DOFs (a node's contact rows) are combined from the cached
-        columns A⁻¹ eⱼ (:attr:`columns`); the others (cables) are solved directly.
+        Rows on at most 3 DOFs (a node's contact rows) are combined from cached columns
+        A⁻¹ eⱼ, kept across steps while the factorization is; the others (cables) are
+        solved directly.
 
         Args:
             jacobian: (m, 3N) H, dense or sparse.
@@ -105,6 +143,7 @@ class StepSystem:
         Returns:
             (n_free, m) m/(N·s), rows in :attr:`free_dofs` order.
         """
+        self._check_solved("response()")
         H = sp.csr_array(jacobian)[:, self.free_dofs]
         H.sum_duplicates()
         counts = np.diff(H.indptr)
@@ -113,16 +152,16 @@ class StepSystem:
         if short.any():
             local = H[np.flatnonzero(short)]
             dofs = np.unique(local.indices)
-            missing = [int(j) for j in dofs if int(j) not in self.columns]
+            missing = [int(j) for j in dofs if int(j) not in self._columns]
             if missing:
                 unit = np.zeros((H.shape[1], len(missing)))
                 unit[missing, np.arange(len(missing))] = 1.0
-                for j, column in zip(missing, self.solver.solve(unit).T, strict=True):
-                    self.columns[j] = column
-            basis = np.stack([self.columns[int(j)] for j in dofs], axis=1)
+                for j, column in zip(missing, self._solver.solve(unit).T, strict=True):
+                    self._columns[j] = column
+            basis = np.stack([self._columns[int(j)] for j in dofs], axis=1)
             solved[:, short] = basis @ local[:, dofs].T.toarray()
         if long.any():
-            solved[:, long] = self.solver.solve(H[np.flatnonzero(long)].T.toarray())
+            solved[:, long] = self._solver.solve(H[np.flatnonzero(long)].T.toarray())
         return solved
 
     def compliance(
@@ -143,6 +182,92 @@ class StepSystem:
         """
         H = sp.csr_array(jacobian)[:, self.free_dofs]
         return np.asarray(H @ (self.response(jacobian) if response is None else response))
+
+    def relinearize(self, velocity_change: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
+        """Newton's linearization of the step at the iterate Δv (the implicit Euler step
+        solved exactly rather than linearly implicit).
+
+        With v = v_base + Δv and x = x_base + h Δv, the step's residual is
+        R(Δv) = M Δv − h (f(x) + f_ext − α M v − β K v); this re-evaluates the forces and
+        reassembles A = (1 + hα) M + (hβ + h²) K at x, so that A Δv' = b is Newton's model
+        around Δv: b = A Δv − R(Δv). Only for a step begun with ``solve=False``: its base
+        is Δv = 0, and it has no factorization to spoil.
+
+        Args:
+            velocity_change: (N, 3) the iterate Δv, m/s (zero on fixed nodes).
+
+        Returns:
+            (:attr:`matrix`, :attr:`rhs`), both at the iterate.
+
+        Raises:
+            SimulationDiverged: on an exploded strain.
+        """
+        if self.solved:
+            raise RuntimeError("relinearize() needs a step begun with solve=False")
+        self._simulation._check_open(self)
+        self.rhs = self._simulation._relinearize(self, velocity_change)
+        return self.matrix, self.rhs
+
+    def commit(
+        self, impulses: np.ndarray | None = None, velocity_change: np.ndarray | None = None
+    ) -> None:
+        """Commit the step: the end-of-step state becomes the simulation's, time advances.
+
+        Args:
+            impulses: (N, 3) generalized constraint impulses p, N·s, added as A Δv = b + p
+                (the velocities change by A⁻¹ p, the positions by h A⁻¹ p); needs a
+                solved step. None for none.
+            velocity_change: (N, 3) Δv added to the base motion, m/s (zero on fixed
+                nodes): A⁻¹ p where the caller has it already (from
+                :meth:`velocity_response`), or the caller's own solve; instead of
+                ``impulses``.
+
+        Raises:
+            SimulationDiverged: on non-finite positions or velocities (the state is kept).
+        """
+        self._simulation._check_open(self)
+        if impulses is not None and velocity_change is not None:
+            raise ValueError("give impulses or velocity_change, not both")
+        if impulses is not None:
+            self._check_solved("commit(impulses)")
+            impulses = np.asarray(impulses, dtype=float).reshape(-1)
+            velocity_change = np.zeros_like(impulses)
+            velocity_change[self.free_dofs] = self._solver.solve(impulses[self.free_dofs])
+        x_new, v_new = self.free_positions, self.free_velocities
+        if velocity_change is not None:
+            dv = np.asarray(velocity_change, dtype=float).reshape(-1, 3)
+            v_new = v_new + dv
+            x_new = x_new + self.dt * dv
+        self._simulation._commit(x_new, v_new)
+
+
+@dataclass(frozen=True)
+class FEMSnapshot:
+    """A :class:`FEMSimulation`'s whole state (:meth:`FEMSimulation.snapshot`), to continue
+    from bit for bit (:meth:`FEMSimulation.restore`).
+
+    Attributes:
+        positions: (N, 3) node positions, m.
+        velocities: (N, 3) node velocities, m/s.
+        time: simulated time, s.
+        fixed_targets: (F, 3) where the fixed nodes go in the next step, m.
+        external_forces: (N, 3) external nodal forces, N.
+        matrix_rotations: the element rotations (per Gauss point on quadratic tets) the
+            kept A was assembled with; None when none is kept.
+        factorized: whether A's factorization is kept too.
+        columns: the kept factorization's cached A⁻¹ eⱼ by free-DOF index j, m/(N·s).
+        factorizations: the count of factorizations made (:attr:`FEMSimulation.factorizations`).
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    time: float
+    fixed_targets: np.ndarray
+    external_forces: np.ndarray
+    matrix_rotations: np.ndarray | None
+    factorized: bool
+    columns: dict[int, np.ndarray]
+    factorizations: int
 
 
 class FEMSimulation:
@@ -167,10 +292,11 @@ class FEMSimulation:
         labels: (T,) index of each tet's material in a sequence ``material``.
         volume_groups: (G, k) tets sharing one volumetric strain (:class:`Corotational`;
             linear tets only).
-        max_rotation_drift: rad; :meth:`prepare_step` reuses the last factorization of A,
-            and :meth:`linearize_step` the last A, while every element's rotation is
-            within this angle of the one A was built with (0: rebuild and refactor every
-            step).
+        max_rotation_drift: rad; a step keeps the last A, and a solving step its
+            factorization, while every element's rotation is within this angle of the
+            one A was assembled with. 0: every step reassembles A, except that a solving
+            step keeps a factorization while the drift rounds to 0 (no element has turned
+            by more than ~1e-8 rad, the resolution of the angle's arccos).
     """
 
     def __init__(
@@ -227,7 +353,7 @@ class FEMSimulation:
         self._solver_name = solver
         self._solver = make_solver(solver)
         self._static_solver: LinearSolver | None = None
-        # Factorizations of A made by prepare_step (the drift criterion's cost, observable).
+        # Factorizations of A made by the steps (the drift criterion's cost, observable).
         self.factorizations = 0
         self.reset()
 
@@ -238,13 +364,15 @@ class FEMSimulation:
         self._time = 0.0
         self._fixed_targets = self.mesh.nodes[self.fixed_nodes].copy()
         self._external = np.zeros_like(self._x)
-        self._pending: tuple[np.ndarray, np.ndarray] | None = None
-        self._invalidate_factorization()
-        self._matrix_rotations: np.ndarray | None = None
+        self._open: StepSystem | None = None
+        self._drop_matrix()
 
-    def _invalidate_factorization(self) -> None:
-        """The next :meth:`prepare_step` rebuilds and refactors A."""
-        self._factored_rotations: np.ndarray | None = None
+    def _drop_matrix(self) -> None:
+        """Keep no A: the next step assembles (and, solving, factorizes) it."""
+        # The rotations A was assembled with, whether the solver holds its factorization,
+        # and that factorization's cached columns A⁻¹ eⱼ.
+        self._matrix_rotations: np.ndarray | None = None
+        self._factorized = False
         self._columns: dict[int, np.ndarray] = {}
 
     @property
@@ -285,7 +413,7 @@ class FEMSimulation:
     ) -> None:
         """Overwrite the node positions (N, 3) m and/or velocities (N, 3) m/s.
 
-        The fixed nodes' targets become their given positions.
+        The fixed nodes' targets become their given positions. A step begun before is void.
         """
         for name, value in (("positions", positions), ("velocities", velocities)):
             if value is not None:
@@ -294,11 +422,48 @@ class FEMSimulation:
                     raise ValueError(
                         f"{name} must be finite and {self._x.shape}, got {value.shape}"
                     )
+        self._open = None
         if positions is not None:
             self._x = np.array(positions, dtype=float)
             self._fixed_targets = self._x[self.fixed_nodes].copy()
         if velocities is not None:
             self._v = np.array(velocities, dtype=float)
+
+    def snapshot(self) -> FEMSnapshot:
+        """The committed state (a step in progress is not part of it), copied."""
+        rotations = self._matrix_rotations
+        return FEMSnapshot(
+            positions=self._x.copy(),
+            velocities=self._v.copy(),
+            time=self._time,
+            fixed_targets=self._fixed_targets.copy(),
+            external_forces=self._external.copy(),
+            matrix_rotations=None if rotations is None else rotations.copy(),
+            factorized=self._factorized,
+            columns={j: column.copy() for j, column in self._columns.items()},
+            factorizations=self.factorizations,
+        )
+
+    def restore(self, snapshot: FEMSnapshot) -> None:
+        """Put back a :meth:`snapshot` (of this simulation or one built alike): A and its
+        factorization are rebuilt from their rotations. A step begun before is void."""
+        if snapshot.positions.shape != self._x.shape:
+            raise ValueError(
+                f"snapshot of {snapshot.positions.shape} positions, this body has {self._x.shape}"
+            )
+        self._open = None
+        self._x, self._v = snapshot.positions.copy(), snapshot.velocities.copy()
+        self._time = float(snapshot.time)
+        self._fixed_targets = snapshot.fixed_targets.copy()
+        self._external = snapshot.external_forces.copy()
+        self._drop_matrix()
+        if snapshot.matrix_rotations is not None:
+            self._assemble_matrix(snapshot.matrix_rotations.copy())
+            if snapshot.factorized:  # the same values factor to the same factorization
+                self._solver.factorize(self._matrix)
+                self._factorized = True
+                self._columns = {j: column.copy() for j, column in snapshot.columns.items()}
+        self.factorizations = snapshot.factorizations
 
     def set_fixed_positions(self, positions: np.ndarray) -> None:
         """Where the fixed nodes must be at the end of the next step (or static solve).
@@ -351,58 +516,17 @@ class FEMSimulation:
     def _applied_forces(self) -> np.ndarray:
         return self.masses[:, None] * self.gravity + self._external
 
-    def linearize_step(self) -> tuple[sp.csr_array, np.ndarray]:
-        """Linearize at the current state: the step's matrix A and right-hand side b.
-
-        A Δv = b on the free DOFs gives the unconstrained step. The step is left pending
-        at Δv = 0 (x + h v, fixed nodes moving to their targets): commit it with
-        :meth:`finish_step` (``velocity_change`` the (N, 3) Δv, zero on fixed nodes) —
-        for a caller that solves its own system with A (a constraint solver that factors
-        A plus its own terms, say). :meth:`prepare_step` is this plus the factorization and
-        the free solve. A is the last one, not reassembled, while no element has rotated
-        by more than ``max_rotation_drift`` since it was (b then uses its K, as the
-        kept factorization's step does).
-
-        Returns:
-            (A, b): A (n_free, n_free) kg, owned by the simulation (read-only for the
-            caller: a later step may return it again); b (n_free,) N·s.
-
-        Raises:
-            SimulationDiverged: on an exploded strain.
-        """
-        state = self._evaluate_checked()
-        # The caller factors its own matrix: prepare_step must not reuse its factorization.
-        self._invalidate_factorization()
-        kept = (
-            self.max_rotation_drift > 0
-            and self._matrix_rotations is not None
-            and self._rotation_drift(self._matrix_rotations, state.rotations)
-            <= self.max_rotation_drift
-        )
-        if not kept:
-            self._assemble_matrix(state.rotations)
-        return self._matrix, self._linearize(state)
-
-    def matrix_state(self) -> np.ndarray | None:
-        """The rotations the kept A of :meth:`linearize_step` was assembled with (None if
-        none is kept), for a copy to continue bit for bit."""
-        return None if self._matrix_rotations is None else self._matrix_rotations.copy()
-
-    def restore_matrix(self, rotations: np.ndarray | None) -> None:
-        """Reassemble the kept A from :meth:`matrix_state`'s output."""
-        if rotations is None:
-            self._matrix_rotations = None
-        else:
-            self._assemble_matrix(np.array(rotations, dtype=float))
-
     def _evaluate_checked(self) -> ElasticState:
         state = self.elasticity.evaluate(self._x)
         self._check_strain(state, f"t = {self._time:.4g} s")
         return state
 
     def _assemble_matrix(self, rotations: np.ndarray) -> sp.csr_array:
-        """Fill A = (1 + hα) M + (hβ + h²) K(R) in place (K_ff, K_fc kept for the rhs)."""
+        """Fill A = (1 + hα) M + (hβ + h²) K(R) in place (K_ff, K_fc kept for the rhs); its
+        factorization, if any, is gone."""
         self._matrix_rotations = rotations
+        self._factorized = False
+        self._columns = {}
         h = self.dt
         alpha, beta = self.rayleigh
         K_ff, _ = self._assembler.assemble(rotations)
@@ -413,8 +537,9 @@ class FEMSimulation:
         ]
         return A
 
-    def _linearize(self, state: ElasticState) -> np.ndarray:
-        """b = h (f − α M v − (β + h) K v) with the assembler's last K; leaves the step pending."""
+    def _linearize(self, state: ElasticState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """b = h (f − α M v − (β + h) K v) with the assembler's last K, and the end-of-step
+        positions and velocities at Δv = 0."""
         h = self.dt
         alpha, beta = self.rayleigh
         K_ff, K_fc = self._assembler.K_ff, self._assembler.K_fc
@@ -431,33 +556,13 @@ class FEMSimulation:
         v_new[self.fixed_nodes] = new_fixed_v
         x_new = self._x + h * v_new
         x_new[self.fixed_nodes] = self._fixed_targets
-        self._pending = (x_new, v_new)
-        return rhs
+        return rhs, x_new, v_new
 
-    def relinearize_step(self, velocity_change: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
-        """Newton's linearization of the pending step at the iterate Δv (the implicit
-        Euler step solved exactly rather than linearly implicit).
-
-        With v = v₀ + Δv and x = x₀ + h v, the step's residual is
-        R(Δv) = M Δv − h (f(x) + f_ext − α M v − β K v); this re-evaluates the forces and
-        reassembles A = (1 + hα) M + (hβ + h²) K at x, so that A Δv' = b is Newton's model
-        around Δv: b = A Δv − R(Δv). The pending step is kept: commit it with
-        :meth:`finish_step` and the final Δv.
-
-        Args:
-            velocity_change: (N, 3) the iterate Δv, m/s (zero on fixed nodes).
-
-        Returns:
-            (A, b) as :meth:`linearize_step`'s, at the iterate.
-
-        Raises:
-            SimulationDiverged: on an exploded strain.
-        """
-        if self._pending is None:
-            raise RuntimeError("relinearize_step() needs a linearize_step() first")
+    def _relinearize(self, step: StepSystem, velocity_change: np.ndarray) -> np.ndarray:
+        """:meth:`StepSystem.relinearize`: reassemble A at the iterate, return b there."""
         h = self.dt
         alpha, beta = self.rayleigh
-        x_new, v_new = self._pending
+        x_new, v_new = step.free_positions, step.free_velocities
         dv = np.asarray(velocity_change, dtype=float).reshape(-1, 3)
         v = v_new + dv
         state = self.elasticity.evaluate(x_new + h * dv)
@@ -473,28 +578,7 @@ class FEMSimulation:
         forces = (state.forces + self._applied_forces()).ravel()[free]
         rhs = A @ dv_free - masses * dv_free
         rhs += h * (forces - alpha * masses * v_free - beta * stiff_v)
-        return A, rhs
-
-    def factorization_state(self) -> dict | None:
-        """What a copy needs to continue bit for bit with a reused factorization: the
-        rotations A was built with and the cached columns A⁻¹ eⱼ (None before a step)."""
-        if self._factored_rotations is None:
-            return None
-        return {
-            "rotations": self._factored_rotations.copy(),
-            "columns": {j: column.copy() for j, column in self._columns.items()},
-            "factorizations": self.factorizations,
-        }
-
-    def restore_factorization(self, state: dict | None) -> None:
-        """Rebuild A and its factorization from :meth:`factorization_state`'s output."""
-        if state is None:
-            self._invalidate_factorization()
-            return
-        self._solver.factorize(self._assemble_matrix(state["rotations"]))
-        self._factored_rotations = state["rotations"].copy()
-        self._columns = {j: column.copy() for j, column in state["columns"].items()}
-        self.factorizations = state["factorizations"]
+        return rhs
 
     @staticmethod
     def _rotation_drift(reference: np.ndarray, rotations: np.ndarray) -> float:
@@ -508,79 +592,69 @@ class FEMSimulation:
         """(n_free,) positions of the diagonal entries in the data of the step's matrix A."""
         return self._assembler.diagonal_slots
 
-    @property
-    def solver(self) -> LinearSolver:
-        """The linear solver the steps factor their matrices with."""
-        return self._solver
+    def _keeps_matrix(self, rotations: np.ndarray, solve: bool) -> bool:
+        """Whether a step at element ``rotations`` keeps the last A (a solving step: only
+        a factorized one) rather than reassembling it (``max_rotation_drift``)."""
+        if self._matrix_rotations is None:
+            return False
+        drift = self._rotation_drift(self._matrix_rotations, rotations)
+        if solve:
+            return self._factorized and not drift > self.max_rotation_drift
+        return self.max_rotation_drift > 0 and drift <= self.max_rotation_drift
 
-    def prepare_step(self) -> StepSystem:
-        """Linearize at the current state, assemble and factor A, solve the free motion.
+    def begin_step(self, solve: bool = True) -> StepSystem:
+        """Linearize a step of dt at the current state: the step in progress.
 
-        A and its factorization are kept from an earlier step while no element has
-        rotated by more than ``max_rotation_drift`` since (see the module docstring).
+        A is the last one while no element has rotated by more than
+        ``max_rotation_drift`` since it was assembled (b then uses its K): see the module
+        docstring. A later :meth:`begin_step`, :meth:`reset`, :meth:`restore`,
+        :meth:`set_state` or :meth:`solve_static` voids a step not yet committed.
+
+        Args:
+            solve: factorize A (the factorization kept as A is) and solve the free motion,
+                for constraints in constraint space (:meth:`StepSystem.compliance`); False
+                for a caller that solves A Δv = b itself (with its own terms added to A,
+                say), possibly relinearizing it (:meth:`StepSystem.relinearize`).
 
         Returns:
-            The step's system; pass constraint impulses to :meth:`finish_step`.
+            The step; commit it with :meth:`StepSystem.commit`.
 
         Raises:
             SimulationDiverged: on an exploded strain or a non-finite solve.
         """
+        self._open = None
         state = self._evaluate_checked()
-        stale = (
-            self._factored_rotations is None
-            or self._rotation_drift(self._factored_rotations, state.rotations)
-            > self.max_rotation_drift
-        )
-        if stale:
-            self._solver.factorize(self._assemble_matrix(state.rotations))
+        if not self._keeps_matrix(state.rotations, solve):
+            self._assemble_matrix(state.rotations)
+        if solve and not self._factorized:
+            self._solver.factorize(self._matrix)
             self.factorizations += 1
-            self._factored_rotations = state.rotations
-            self._columns = {}
-        rhs = self._linearize(state)
-        dv = self._solver.solve(rhs)
-        if not np.isfinite(dv).all():
-            raise SimulationDiverged(
-                f"t = {self._time:.4g} s: the linear solve ({self._solver.name}) returned "
-                f"non-finite velocity changes"
-            )
-        x_new, v_new = self._pending
-        v_new.ravel()[self.free_dofs] += dv
-        x_new.ravel()[self.free_dofs] += self.dt * dv
-        return StepSystem(
-            matrix=self._matrix,
-            solver=self._solver,
-            free_dofs=self.free_dofs,
-            free_velocities=v_new,
-            free_positions=x_new,
-            dt=self.dt,
-            columns=self._columns,
+            self._factorized = True
+        rhs, x_new, v_new = self._linearize(state)
+        if solve:
+            dv = self._solver.solve(rhs)
+            if not np.isfinite(dv).all():
+                raise SimulationDiverged(
+                    f"t = {self._time:.4g} s: the linear solve ({self._solver.name}) returned "
+                    f"non-finite velocity changes"
+                )
+            v_new.ravel()[self.free_dofs] += dv
+            x_new.ravel()[self.free_dofs] += self.dt * dv
+        self._open = StepSystem(
+            self, self._matrix, rhs, x_new, v_new, self._solver, self._columns, solve
         )
+        return self._open
 
-    def finish_step(
-        self, impulses: np.ndarray | None = None, velocity_change: np.ndarray | None = None
-    ) -> None:
-        """Commit the step prepared by :meth:`prepare_step`, with optional impulses.
+    def _check_open(self, step: StepSystem) -> None:
+        if step is not self._open:
+            raise RuntimeError(
+                "the step is no longer in progress: committed, or voided by a later "
+                "begin_step, reset, restore, set_state or solve_static"
+            )
 
-        Args:
-            impulses: (N, 3) generalized constraint impulses p, N·s, added as A Δv = b + p
-                (the velocities change by A⁻¹ p, the positions by h A⁻¹ p); None for none.
-            velocity_change: (N, 3) A⁻¹ p when the caller already has it (from
-                :meth:`StepSystem.velocity_response`), instead of ``impulses``.
-        """
-        if self._pending is None:
-            raise RuntimeError("finish_step() needs a prepare_step() first")
-        if impulses is not None and velocity_change is not None:
-            raise ValueError("give impulses or velocity_change, not both")
-        x_new, v_new = self._pending
-        self._pending = None
-        if impulses is not None:
-            impulses = np.asarray(impulses, dtype=float).reshape(-1)
-            velocity_change = np.zeros_like(impulses)
-            velocity_change[self.free_dofs] = self._solver.solve(impulses[self.free_dofs])
-        if velocity_change is not None:
-            dv = np.asarray(velocity_change, dtype=float).reshape(-1, 3)
-            v_new = v_new + dv
-            x_new = x_new + self.dt * dv
+    def _commit(self, x_new: np.ndarray, v_new: np.ndarray) -> None:
+        """:meth:`StepSystem.commit`: the end-of-step state becomes the current one."""
+        self._open = None
         if not (np.isfinite(x_new).all() and np.isfinite(v_new).all()):
             raise SimulationDiverged(f"t = {self._time:.4g} s: positions or velocities non-finite")
         self._x, self._v = x_new, v_new
@@ -589,8 +663,7 @@ class FEMSimulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps of ``dt`` with no constraint impulses."""
         for _ in range(n):
-            self.prepare_step()
-            self.finish_step()
+            self.begin_step().commit()
 
     def _newton_direction(
         self, state: ElasticState, residual: np.ndarray, solver: LinearSolver
@@ -648,8 +721,8 @@ class FEMSimulation:
         if self._static_solver is None:
             self._static_solver = make_solver(self._solver_name)
         # The Newton iterations reassemble K, which a reused step matrix's rhs reads.
-        self._invalidate_factorization()
-        self._matrix_rotations = None
+        self._open = None
+        self._drop_matrix()
         applied = self._applied_forces().ravel()[self.free_dofs]
         solver = self._static_solver
         # First step: linearized at the current state, with the prescribed jump of the

@@ -17,8 +17,10 @@ tangents x, y. With q = x + h v the predicted end-of-step position:
   f(s) = 2s/ε − s²/ε² below ε and 1 above, v_t the end-of-step tangential velocity. Above
   ε it is Coulomb's sliding law exactly; below, a sticking node creeps at less than ε
   (ε·h per step) instead of being locked. The bound's λ_z is the node's normal impulse of
-  the previous step (lagged by one step, as IPC lags it by one solve); a node that just
-  touched has no friction for that one step.
+  the previous step (lagged by one step, as IPC lags it by one solve): the floor keeps
+  those of the last solve committed (:meth:`FloorContact.commit`), so a step may be solved
+  again (more candidates, Newton iterates of the FEM) from the same bounds. A node that
+  just touched has no lagged impulse: its bound is iterated on the step's own.
 - **Cavity volumes, exactly**: V(x_new) = V_rest + ΔV linearized at q, the pressure its
   multiplier, by a K × K Schur complement on each factor.
 
@@ -73,6 +75,8 @@ class FloorSolve:
         active: (C,) whether each candidate touches the floor (within d̂).
         pressures: (K,) cavity pressures, Pa (relative to the outside).
         iterations: factorizations used.
+        normal_impulses: (N,) every node's normal impulse, N·s (zero off the candidates):
+            the next step's friction bounds once the solve is committed.
         cavity_response: (3N, K) H⁻¹Gᵀ, m²/kg, with H the last factorized step matrix
             (A and the contacts' Hessian at the solution, or the one its chord steps
             reused): a pressure change δp moves Δv by h H⁻¹Gᵀ δp, the contacts as
@@ -84,6 +88,7 @@ class FloorSolve:
     active: np.ndarray
     pressures: np.ndarray
     iterations: int
+    normal_impulses: np.ndarray
     cavity_response: np.ndarray
 
 
@@ -199,32 +204,27 @@ class FloorContact:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the lagged normal impulses, the next start and the factorization."""
+        """Forget the lagged normal impulses and the factorization."""
+        # (N,) N·s: the last committed solve's normal impulses, this step's friction bounds.
         self._normal = np.zeros(self.n_nodes)
-        self._start = np.zeros(3 * self.n_nodes)
         self._factored = False
 
-    def warm_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """What the next step starts from: lagged normal impulses, the Δv its Newton starts
-        at, and the values of the matrix last factorized (None if none), for a copy to
-        continue identically."""
+    def commit(self, result: FloorSolve) -> None:
+        """End the step with the solve ``result``: its normal impulses bound the next
+        step's friction."""
+        self._normal = result.normal_impulses.copy()
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The floor's state, for a copy to continue identically (:meth:`restore`): the
+        lagged normal impulses (N,) N·s and the values of the matrix last factorized
+        (None if none), whose factorization the next solve's chord steps may reuse."""
         factored = self._C.data.copy() if self._factored else None
-        return self._normal.copy(), self._start.copy(), factored
+        return self._normal.copy(), factored
 
-    def lagged_normals(self) -> np.ndarray:
-        """(N,) the last step's normal impulses, N·s, that bound this step's friction."""
-        return self._normal.copy()
-
-    def restore_lagged(self, normal: np.ndarray, start: np.ndarray) -> None:
-        """Put back the lagged normal impulses a solve started from and set the Δv (3N,)
-        the next one starts from: to solve the same step again with more candidates. The
-        factorization is kept."""
-        self._normal, self._start = normal, np.asarray(start, dtype=float).copy()
-
-    def set_warm_state(self, state) -> None:
-        normal, start, factored = state
+    def restore(self, snapshot: tuple[np.ndarray, np.ndarray | None]) -> None:
+        """Put back a :meth:`snapshot`."""
+        normal, factored = snapshot
         self._normal = np.array(normal, dtype=float)
-        self._start = np.array(start, dtype=float)
         self._factored = factored is not None
         if self._factored:  # the same values factor to the same factorization
             self._C.data[:] = factored
@@ -244,8 +244,13 @@ class FloorContact:
         candidates: np.ndarray,
         gradients=(),
         volume_errors: np.ndarray | None = None,
+        start: np.ndarray | None = None,
     ) -> FloorSolve:
-        """One step: Δv, the candidates' impulses and the cavity pressures.
+        """Solve one step: Δv, the candidates' impulses and the cavity pressures.
+
+        Friction is bounded by the last committed solve's normal impulses, whatever was
+        solved since: a step may be solved again (more candidates, a relinearized A and b)
+        before :meth:`commit` ends it.
 
         Args:
             A, b: the step's system (A Δv = b), (3N, 3N) kg and (3N,) N·s.
@@ -254,6 +259,8 @@ class FloorContact:
             candidates: (C,) nodes that may touch the floor this step.
             gradients: per cavity (nodes, (n, 3) ∂V/∂x at q) — its row of G.
             volume_errors: (K,) V_rest + ΔV − V(q) per cavity, m³.
+            start: (N, 3) Δv, m/s, the Newton iteration starts from (a repeated solve's:
+                the last solve's, or the FEM's iterate); None: zero.
         """
         c = np.asarray(candidates, dtype=np.int64)
         n3 = 3 * self.n_nodes
@@ -273,12 +280,12 @@ class FloorContact:
         # a gait cycle at resolution 1 cost 52.0 s against 47.7 s), or from the given
         # start of a repeated solve, where every candidate stays above the floor: a node
         # it would take below keeps half its current height instead.
-        dv = self._start.copy()
-        start = positions[c, 2] - self.height + self.dhat
-        if (start <= 0).any():
+        dv = np.zeros(n3) if start is None else np.array(start, dtype=float).reshape(n3)
+        height = positions[c, 2] - self.height + self.dhat
+        if (height <= 0).any():
             raise ContactNotConverged("floor contact: a node started below the floor")
-        low = d0 + h * dv[zdof] <= 0.5 * start
-        dv[zdof[low]] = (0.5 * start[low] - d0[low]) / h
+        low = d0 + h * dv[zdof] <= 0.5 * height
+        dv[zdof[low]] = (0.5 * height[low] - d0[low]) / h
 
         def energy(x: np.ndarray) -> float:
             d = d0 + h * x[zdof]
@@ -410,9 +417,8 @@ class FloorContact:
         _, friction, _ = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
         impulses = np.column_stack([friction, lam_n])
         active = lam_n > 0
-        self._normal = np.zeros(self.n_nodes)
-        self._normal[c] = lam_n
-        self._start = np.zeros(n3)
+        normals = np.zeros(self.n_nodes)
+        normals[c] = lam_n
         if Y is None:  # no cavities: newton_step makes Y on every solve with them
             Y = np.zeros((n3, 0))
-        return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations, Y)
+        return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations, normals, Y)

@@ -18,7 +18,7 @@ Each step of dt:
 
 1. the commanded volume growths move toward their targets at the rate limits;
 2. the implicit-Euler system A Δv = b is linearized at the current state
-   (:meth:`FEMSimulation.linearize_step`);
+   (:meth:`FEMSimulation.begin_step`, the solve left to the floor);
 3. the floor contacts of the outer surface's nodes within ``contact_margin`` of the
    floor at x + h v (non-penetration within ``dhat`` m by IPC's barrier, Coulomb friction
    μ = ``design.friction`` smoothed below ``eps_v`` m/s) and the cavity volumes
@@ -27,10 +27,11 @@ Each step of dt:
    search on the step's convex energy, a Schur complement for the cavities);
 4. beyond ``LINEAR_MAX_DT`` (or with ``newton_tol``) steps 3 and 2 repeat at the iterate:
    the forces, A and the cavity volumes relinearized at its end-of-step positions
-   (:meth:`FEMSimulation.relinearize_step`), the floor's lagged normals kept, until the
-   iterate moves less than ``newton_tol`` — implicit Euler solved by Newton, stable where
-   the one linearization is not (a leg's elements turning fast);
-5. the step is committed.
+   (:meth:`StepSystem.relinearize`), friction bounded by the same lagged normal impulses,
+   until the iterate moves less than ``newton_tol`` — implicit Euler solved by Newton,
+   stable where the one linearization is not (a leg's elements turning fast);
+5. the step is committed, in the FEM and in the floor (its normal impulses bound the next
+   step's friction).
 
 Observables: :attr:`commanded_volumes` (m³), :meth:`volume_growth` (achieved ΔV, m³),
 :attr:`pressures` (Pa, the last step's multipliers), :attr:`last_solve` (factorizations,
@@ -51,7 +52,7 @@ from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cavity import CavitySurface
 from .embedding import design_embeddings
-from .integrator import FEMSimulation
+from .integrator import FEMSimulation, StepSystem
 from .ipc_floor import ContactNotConverged, FloorContact, FloorSolve
 from .linsolve import make_solver
 from .slab import slab_mesh
@@ -195,11 +196,11 @@ class PneumaticRobot:
         floor = scene.floor
         if not np.allclose(np.asarray(floor.normal, dtype=float), (0.0, 0.0, 1.0)):
             raise ValueError(f"PneumaticRobot needs a horizontal floor (normal +z), got {floor}")
-        A, _ = self.fem.linearize_step()
-        self.fem.reset()
+        # The step matrix at rest: the pattern every later one shares, and the barrier's κ.
+        rest_matrix = self.fem.begin_step(solve=False).matrix
         self.contact = FloorContact(
             self.mesh.n_nodes,
-            A,
+            rest_matrix,
             dt,
             # Its own solver: it keeps its factorization across steps for chord steps.
             make_solver(solver),
@@ -349,13 +350,12 @@ class PneumaticRobot:
         else:
             self._commanded = np.clip(previous + self._last_change, *window.T)
         x, v = self.fem.positions, self.fem.velocities
-        A, b = self.fem.linearize_step()
+        step = self.fem.begin_step(solve=False)
         predicted = x + h * v
         gaps = self.contact.gaps(predicted[self._contact_nodes])
         candidates = self._contact_nodes[gaps < self.margin]
-        lagged_normal = self.contact.lagged_normals()
         result, candidates, gradients = self._implicit_solve(
-            A, b, x, v, candidates, lagged_normal, np.zeros_like(x)
+            step, x, v, candidates, np.zeros_like(x)
         )
         if inverse is not None:
             commanded = inverse(result, x, v, gradients, window, previous)
@@ -365,22 +365,23 @@ class PneumaticRobot:
             start = result.velocity_change + (result.cavity_response @ efforts).reshape(-1, 3)
             self._commanded = commanded
             if self.newton_tol is not None:
-                A, b = self.fem.relinearize_step(start)
-            result, candidates, _ = self._implicit_solve(
-                A, b, x, v, candidates, lagged_normal, start
-            )
+                step.relinearize(start)
+            result, candidates, _ = self._implicit_solve(step, x, v, candidates, start)
         self._last_change = self._commanded - previous
         self.last_solve = result
         self.pressures = result.pressures.copy()
         self.contact_impulses = np.zeros((self.mesh.n_nodes, 3))
         self.contact_impulses[candidates] = result.impulses
-        self.fem.finish_step(velocity_change=result.velocity_change)
+        step.commit(velocity_change=result.velocity_change)
+        self.contact.commit(result)
 
-    def _implicit_solve(self, A, b, x, v, candidates, lagged_normal, dv):
-        """The step's floor and cavity solve from the iterate ``dv`` (N, 3): once for the
-        linearly implicit step, Newton's iterations with ``newton_tol``. Returns the last
-        solve, the candidates it ended with and the cavities' gradients it used."""
+    def _implicit_solve(self, step: StepSystem, x, v, candidates, dv):
+        """The ``step``'s floor and cavity solve from the iterate ``dv`` (N, 3), on its
+        current linearization: once for the linearly implicit step, Newton's iterations
+        (relinearizing the step) with ``newton_tol``. Returns the last solve, the
+        candidates it ended with and the cavities' gradients it used."""
         h = self.dt
+        A, b = step.matrix, step.rhs
         predicted = x + h * v
         for iteration in range(self.max_newton + 1):
             # The cavities' volumes linearized at the iterate's end-of-step positions.
@@ -391,10 +392,8 @@ class PneumaticRobot:
                 gradients.append((cavity.nodes, gradient))
                 ahead = float((gradient * (h * dv[cavity.nodes])).sum())
                 errors.append(self.rest_volumes[c] + self._commanded[c] - cavity.volume(at) + ahead)
-            if iteration or dv.any():  # the same step again: its lagged normals, from dv
-                self.contact.restore_lagged(lagged_normal, dv.ravel())
             result, candidates = self._solve_floor(
-                A, b, x, v, candidates, gradients, np.array(errors), lagged_normal
+                A, b, x, v, candidates, gradients, np.array(errors), dv
             )
             previous, dv = dv, result.velocity_change
             if self.newton_tol is None:  # the linearly implicit step: one solve
@@ -407,24 +406,27 @@ class PneumaticRobot:
                     f"t = {self.time:.4g} s: implicit Euler's Newton iterations still moved "
                     f"{change:.2e} m after {self.max_newton} (newton_tol {self.newton_tol} m)"
                 )
-            A, b = self.fem.relinearize_step(dv)
+            A, b = step.relinearize(dv)
         self.newton_iterations = iteration
         return result, candidates, gradients
 
-    def _solve_floor(self, A, b, x, v, candidates, gradients, errors, lagged_normal):
-        """The floor contact's solve of A Δv = b, and the candidates it ended with."""
+    def _solve_floor(self, A, b, x, v, candidates, gradients, errors, start):
+        """The floor contact's solve of A Δv = b from Δv = ``start`` (N, 3), and the
+        candidates it ended with."""
         for _ in range(MAX_CANDIDATE_ROUNDS):
-            result = self.contact.solve(A, b, x, v, self.dt, candidates, gradients, errors)
+            result = self.contact.solve(
+                A, b, x, v, self.dt, candidates, gradients, errors, start=start
+            )
             # A node predicted clear of the floor may still end the step under it, where
             # the barrier would have pushed it (a fast leg): take those in and solve the
-            # step again, from the same lagged normals and this solve's Δv.
+            # step again, from this solve's Δv.
             end = x + self.dt * (v + result.velocity_change)
             under = self._contact_nodes[self.contact.gaps(end[self._contact_nodes]) < 0.0]
             missed = np.setdiff1d(under, candidates)
             if not len(missed):
                 return result, candidates
             candidates = np.union1d(candidates, missed)
-            self.contact.restore_lagged(lagged_normal, result.velocity_change.ravel())
+            start = result.velocity_change
         raise ContactNotConverged(
             f"floor contact: nodes still ending under the floor after "
             f"{MAX_CANDIDATE_ROUNDS} rounds of candidates"
@@ -454,9 +456,8 @@ class PneumaticRobot:
         return {
             "args": (self.design, self.scene, self.dt),
             "options": self._options,
-            "fem": (self.fem.positions.copy(), self.fem.velocities.copy(), self.fem.time),
-            "matrix": self.fem.matrix_state(),
-            "warm": self.contact.warm_state(),
+            "fem": self.fem.snapshot(),
+            "contact": self.contact.snapshot(),
             "robot": {
                 "_commanded": self._commanded.copy(),
                 "_target": self._target.copy(),
@@ -468,11 +469,8 @@ class PneumaticRobot:
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(*state["args"], **state["options"])
-        positions, velocities, time = state["fem"]
-        self.fem.set_state(positions, velocities)
-        self.fem._time = time
-        self.fem.restore_matrix(state["matrix"])
-        self.contact.set_warm_state(state["warm"])
+        self.fem.restore(state["fem"])
+        self.contact.restore(state["contact"])
         self.__dict__.update(state["robot"])
 
 

@@ -43,7 +43,7 @@ def first_mode(mesh) -> float:
     """ω₁, rad/s: the lowest root of K φ = ω² M φ on the free DOFs, K the stiffness at rest
     and M the lumped mass (with h = 1 and no damping the step matrix is A = M + K)."""
     sim = clamped(mesh, gravity=(0.0, 0.0, 0.0), dt=1.0, rayleigh=(0.0, 0.0))
-    A, _ = sim.linearize_step()
+    A = sim.begin_step(solve=False).matrix
     M = sp.diags(np.repeat(sim.masses, 3)[sim.free_dofs]).tocsc()
     (squared,) = spla.eigsh((A - M).tocsc(), k=1, M=M, sigma=0.0, return_eigenvectors=False)
     return float(np.sqrt(squared))
@@ -252,17 +252,17 @@ def test_absurdly_soft_material_raises_diverged_and_keeps_finite_state(mesh):
 
 
 def test_constraint_impulse_and_compliance(mesh):
-    """finish_step's impulse p changes velocities by A⁻¹ p; W = H A⁻¹ Hᵀ predicts it."""
+    """commit's impulse p changes velocities by A⁻¹ p; W = H A⁻¹ Hᵀ predicts it."""
     sim = clamped(mesh, gravity=(0.0, 0.0, -9.81))
     tip = int(np.argmax(mesh.nodes[:, 0] + mesh.nodes[:, 1] + mesh.nodes[:, 2]))
     H = np.zeros((1, 3 * mesh.n_nodes))
     H[0, 3 * tip + 2] = 1.0  # the tip's z velocity
-    system = sim.prepare_step()
+    system = sim.begin_step()
     W = system.compliance(H)
     free_v = system.free_velocities[tip, 2]
     # The impulse that makes the tip's z velocity exactly zero at the end of the step.
     impulse = -free_v / W[0, 0]
-    sim.finish_step((H.T * impulse).reshape(-1, 3))
+    system.commit((H.T * impulse).reshape(-1, 3))
     assert W[0, 0] > 0
     assert sim.velocities[tip, 2] == pytest.approx(0.0, abs=1e-12 * abs(free_v))
     response = system.velocity_response(H[0] * impulse)
@@ -283,7 +283,7 @@ def test_reused_factorization_is_refreshed_by_rotation_and_reset(mesh):
 
 
 def test_newton_relinearization_solves_implicit_euler_exactly(mesh):
-    """relinearize_step is Newton's model of the implicit Euler step at an iterate: its
+    """relinearize is Newton's model of the implicit Euler step at an iterate: its
     iterations drive the step's residual R(Δv) = M Δv − h (f(x₀ + h v) + m g − α M v −
     β K v), v = v₀ + Δv, toward round-off, where the single linearization of the linearly
     implicit step is far off for a cantilever falling for 0.1 s in one step (measured:
@@ -297,7 +297,7 @@ def test_newton_relinearization_solves_implicit_euler_exactly(mesh):
     alpha, beta = sim.rayleigh
 
     def residual(dv: np.ndarray) -> float:
-        x_new, v_new = sim._pending
+        x_new, v_new = step.free_positions, step.free_velocities
         v = v_new + dv
         state = sim.elasticity.evaluate(x_new + h * dv)
         K = sim._assembler.assemble(state.rotations)[0]
@@ -312,14 +312,15 @@ def test_newton_relinearization_solves_implicit_euler_exactly(mesh):
         dv[free] = spla.spsolve(A.tocsc(), b)
         return dv.reshape(-1, 3)
 
-    dv = solve(*sim.linearize_step())
+    step = sim.begin_step(solve=False)
+    dv = solve(step.matrix, step.rhs)
     residuals = [residual(dv)]
     for _ in range(8):
-        dv = solve(*sim.relinearize_step(dv))
+        dv = solve(*step.relinearize(dv))
         residuals.append(residual(dv))
     scale = h * float(np.abs(sim.masses * 9.81).max())  # one step of a node's weight, N·s
     assert residuals[0] > 1e-3 * scale, residuals  # the linear step is not the solution
     assert residuals[-1] < 1e-8 * scale, residuals
     assert residuals[-1] < 1e-5 * residuals[0], residuals
-    sim.finish_step(velocity_change=dv)
+    step.commit(velocity_change=dv)
     assert sim.time == pytest.approx(h)

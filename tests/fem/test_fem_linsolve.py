@@ -15,8 +15,9 @@ def matrices():
     sim = FEMSimulation(mesh, Material(1e6, 0.3, 1000.0), fixed=mesh.nodes[:, 0] < 1e-9)
     out = []
     for _ in range(2):
-        out.append(sim.prepare_step().matrix.copy())
-        sim.finish_step()
+        step = sim.begin_step()
+        out.append(step.matrix.copy())
+        step.commit()
         sim.step(5)
     return out
 
