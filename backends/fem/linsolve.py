@@ -183,10 +183,7 @@ class Pardiso:
         import pypardiso
 
         self._solver = pypardiso.PyPardisoSolver(mtype=2)
-        # One thread: MKL's threaded PARDISO sums in a varying order, so two runs of one
-        # seed differed at 1e-13 (the Multigait's determinism test); the benchmarks run
-        # on one core anyway. Domain 4 is MKL_DOMAIN_PARDISO.
-        self._solver.libmkl.MKL_Domain_Set_Num_Threads(ctypes.c_int(1), ctypes.c_int(4))
+        self._local_threads = self._solver.libmkl.MKL_Set_Num_Threads_Local
         self._upper: sp.csr_matrix | None = None
         self._upper_entries: np.ndarray | None = None
 
@@ -211,8 +208,17 @@ class Pardiso:
         self._call(22, np.zeros((A.shape[0], 1)))
 
     def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
-        self._solver.set_phase(phase)
-        return self._solver._call_pardiso(self._upper, b)
+        # One MKL thread for the call, whatever MKL's global and per-domain settings: MKL
+        # threaded sums in a varying order, so two runs of one seed differed at 1e-13
+        # (the envs' determinism check), and a setting made once is undone by whoever
+        # sets MKL's threads later (threadpoolctl does, on leaving its limits). The
+        # thread-local setting takes precedence over both; the caller's is restored.
+        previous = self._local_threads(ctypes.c_int(1))
+        try:
+            self._solver.set_phase(phase)
+            return self._solver._call_pardiso(self._upper, b)
+        finally:
+            self._local_threads(ctypes.c_int(previous))
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         return self._call(33, np.asfortranarray(b, dtype=float))
