@@ -194,11 +194,11 @@ class SoftRobotEnv(gym.Env):
             raise ValueError(
                 f"action must have shape {self.action_space.shape}, got {action.shape}"
             )
-        # Array methods rather than np.all/np.clip: their Python wrappers cost more than the
-        # work on a few numbers, at every step.
+        # An array method rather than np.all, and clip as np.minimum(np.maximum(·)): their
+        # Python wrappers cost more than the work on a few numbers, at every step.
         if not np.isfinite(action).all():
             raise ValueError(f"action must be finite, got {action}")
-        return action.clip(-1.0, 1.0)
+        return np.minimum(np.maximum(action, -1.0), 1.0)
 
     def _observation_valid(self, obs: np.ndarray) -> bool:
         """``observation_space.contains(obs)`` for the Box every task returns, without the

@@ -102,19 +102,37 @@ class Watchdog:
             object_speed_limit=2.0 * bound,
         )
 
-    def start(self, sim: Simulation) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The positions the next step's speeds are measured from."""
+    def __post_init__(self) -> None:
+        # The floor as arrays and as Python floats, and the boxes' half sizes, made once:
+        # converting them at every step cost more than the checks' arithmetic.
+        floor = self.scene.floor
+        self._floor: tuple[np.ndarray, np.ndarray, list[float], list[float]] | None = None
+        if floor is not None:
+            point, normal = np.asarray(floor.point, float), np.asarray(floor.normal, float)
+            self._floor = (point, normal, point.tolist(), normal.tolist())
+        self._half_sizes = {obj.name: np.asarray(obj.size) / 2 for obj in self.scene.objects}
+
+    def start(self, sim: Simulation) -> tuple[np.ndarray, dict[str, list[float]]]:
+        """The positions the next step's speeds are measured from: the state points (N, 3)
+        and each object's centre, m."""
         return sim.skeleton_points().copy(), {
-            obj.name: sim.object_pose(obj.name)[:3] for obj in self.scene.objects
+            obj.name: sim.object_pose(obj.name)[:3].tolist() for obj in self.scene.objects
         }
 
-    def check(self, sim: Simulation, before: tuple[np.ndarray, dict[str, np.ndarray]]) -> None:
+    def check(self, sim: Simulation, before: tuple[np.ndarray, dict[str, list[float]]]) -> None:
         """Raise SimulationDiverged naming what is impossible in ``sim``'s state, given
         the positions ``before`` the step (:meth:`start`). Comparisons are written so that
-        NaN fails them."""
+        NaN fails them.
+
+        Small arrays (16 state points, one box) cost numpy more in calls than in
+        arithmetic, at every step: rows' squared lengths are sums of columns rather than an
+        axis reduction, and an object's pose is checked in Python floats.
+        """
         points = sim.skeleton_points()
         moved = points - before[0]
-        speed = math.sqrt(float((moved * moved).sum(axis=1).max())) / self.control_dt
+        moved *= moved
+        squared = moved[:, 0] + moved[:, 1] + moved[:, 2]
+        speed = math.sqrt(float(squared.max())) / self.control_dt
         if not math.isfinite(speed):
             raise SimulationDiverged("a state point became non-finite")
         if not speed <= self.speed_limit:
@@ -122,9 +140,8 @@ class Watchdog:
                 f"a state point moved at {speed:.2f} m/s over the step, beyond the robot's "
                 f"actuation bound × {SPEED_MARGIN} = {self.speed_limit:.2f} m/s"
             )
-        floor = self.scene.floor
-        if floor is not None:
-            point, normal = np.asarray(floor.point), np.asarray(floor.normal)
+        if self._floor is not None:
+            point, normal, point_floats, normal_floats = self._floor
             depth = -float(floor_heights(points, point, normal).min())
             if not depth <= PENETRATION_TOLERANCE:
                 raise SimulationDiverged(
@@ -133,8 +150,9 @@ class Watchdog:
                 )
         for obj in self.scene.objects:
             pose = sim.object_pose(obj.name)
-            shift = pose[:3] - before[1][obj.name]
-            speed = math.sqrt(float(shift @ shift)) / self.control_dt
+            x, y, z, *quat = pose.tolist()
+            x0, y0, z0 = before[1][obj.name]
+            speed = math.sqrt((x - x0) ** 2 + (y - y0) ** 2 + (z - z0) ** 2) / self.control_dt
             if not math.isfinite(speed):
                 raise SimulationDiverged(f"object {obj.name!r} became non-finite")
             if not speed <= self.object_speed_limit:
@@ -142,15 +160,19 @@ class Watchdog:
                     f"object {obj.name!r} moved at {speed:.2f} m/s over the step, beyond "
                     f"twice the robot's actuation bound, {self.object_speed_limit:.2f} m/s"
                 )
-            axes = _rotation(pose[3:])
-            if floor is not None:
-                depth = box_depth(obj, pose, point, normal, axes)
+            rows = _rotation_rows(*quat)
+            if self._floor is not None:
+                depth = box_depth(obj, pose, point_floats, normal_floats, rows)
                 if not depth <= PENETRATION_TOLERANCE:
                     raise SimulationDiverged(
                         f"object {obj.name!r} is {1e3 * depth:.1f} mm under the floor "
                         f"(tolerance {1e3 * PENETRATION_TOLERANCE:.0f} mm)"
                     )
-            depth = -float(box_distances(obj, pose, points, axes).min())
+            # The deepest point inside the box, -min(box_distances) wherever that is > 0:
+            # inside, a point lies max over the axes of (|local| − h) from the surface, so
+            # the distances outside, which this check never needs, are left out.
+            local = np.abs((points - pose[:3]) @ np.array(rows)) - self._half_sizes[obj.name]
+            depth = -float(local.max(axis=1).min())
             if not depth <= PENETRATION_TOLERANCE:
                 raise SimulationDiverged(
                     f"the robot's neutral fibre is {1e3 * depth:.1f} mm inside object "
@@ -179,19 +201,21 @@ def floor_heights(points: np.ndarray, point, normal) -> np.ndarray:
     return (points - point) @ normal
 
 
-def _rotation(quat: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation of the unit quaternion (w, x, y, z) ``quat``, in Python floats (numpy
-    scalars cost more than the arithmetic, at every step)."""
-    w, x, y, z = quat.tolist()
+def _rotation_rows(w: float, x: float, y: float, z: float) -> tuple[tuple[float, ...], ...]:
+    """The rows of the (3, 3) rotation of the quaternion (w, x, y, z), normalized first, in
+    Python floats (numpy scalars cost more than the arithmetic, at every step)."""
     scale = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * scale, x * scale, y * scale, z * scale
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
     )
+
+
+def _rotation(quat: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the unit quaternion (w, x, y, z) ``quat``."""
+    return np.array(_rotation_rows(*quat.tolist()))
 
 
 def box_corners(box: RigidBox, pose: np.ndarray) -> np.ndarray:
@@ -205,11 +229,23 @@ def box_depth(box: RigidBox, pose: np.ndarray, point, normal, axes=None) -> floa
     """How deep the lowest corner of ``box`` at ``pose`` lies under the plane through
     ``point`` with unit ``normal``, m (negative above it): the centre's height less the
     box's support Σ hᵢ·|aᵢ · n| along its axes aᵢ (the columns of ``axes``, the box's
-    rotation, computed from ``pose`` when not given)."""
-    axes = _rotation(pose[3:]) if axes is None else axes
-    normal = np.asarray(normal)
-    support = float(np.abs(normal @ axes) @ np.asarray(box.size)) / 2
-    return support - float((pose[:3] - np.asarray(point)) @ normal)
+    rotation as an array or its rows, computed from ``pose`` when not given).
+
+    Element by element: given Python floats (as the watchdog does at every step), no numpy
+    call, whose cost exceeds the arithmetic on 3-vectors.
+    """
+    x, y, z, *quat = pose.tolist()
+    rows = _rotation_rows(*quat) if axes is None else axes
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows
+    nx, ny, nz = normal
+    px, py, pz = point
+    hx, hy, hz = box.size
+    support = (
+        hx * abs(nx * r00 + ny * r10 + nz * r20)
+        + hy * abs(nx * r01 + ny * r11 + nz * r21)
+        + hz * abs(nx * r02 + ny * r12 + nz * r22)
+    ) / 2
+    return float(support - ((x - px) * nx + (y - py) * ny + (z - pz) * nz))
 
 
 def box_distances(box: RigidBox, pose: np.ndarray, points: np.ndarray, axes=None) -> np.ndarray:

@@ -328,9 +328,12 @@ class CubePush(Task):
         pose = sim.object_pose("cube")
         d = self._goal_distance(pose)
         gap = sim.skeleton_points() - self._push_face_centre(pose)
-        # gap * gap is gap ** 2 (numpy squares by multiplying); math.sqrt on a Python
-        # float is np.sqrt's correctly rounded root without a numpy scalar.
-        d_face = math.sqrt(float((gap * gap).sum(axis=1).min()))
+        # gap * gap is gap ** 2 (numpy squares by multiplying), and the sum of its columns
+        # the rows' sum in the same order without an axis reduction (slower on 16 rows);
+        # math.sqrt on a Python float is np.sqrt's correctly rounded root without a numpy
+        # scalar.
+        gap *= gap
+        d_face = math.sqrt(float((gap[:, 0] + gap[:, 1] + gap[:, 2]).min()))
         d0 = self.initial_distance
         return -min(d, d0) / d0, min(1.0, 0.05 / max(d_face, 1e-9)), d
 

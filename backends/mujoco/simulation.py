@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 
 from softproxy_bench.design import Beam, BendingDoF, RobotDesign, Scene
-from softproxy_bench.hinges import segment_hinges
+from softproxy_bench.hinges import DAMPING_STEP_LIMIT, damping_step_limit, segment_hinges
 from softproxy_bench.simulation import SimulationDiverged, check_time_step
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order
 
@@ -65,11 +65,11 @@ MAX_POSITION = 10.0  # m: a state point farther than this from the origin has di
 # over 15 s, at 1e-10 within 41 nm (benchmarks/mujoco_solver.py).
 SOLVER_TOLERANCE = 1e-10
 # MuJoCo's own checks of a step's state: each resets the data and only counts a warning.
-_BAD_STATE = [
+_BAD_STATE = (
     int(mujoco.mjtWarning.mjWARN_BADQPOS),
     int(mujoco.mjtWarning.mjWARN_BADQVEL),
     int(mujoco.mjtWarning.mjWARN_BADQACC),
-]
+)
 
 
 def _quat_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -318,11 +318,6 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     return spec
 
 
-# The largest time step in hinge damping times τ: 2τ is the stability bound of the
-# explicitly integrated spring relaxation (see MujocoProxy.time_step_limit).
-DAMPING_STEP_LIMIT = 1.9
-
-
 class MujocoProxy(SkinnedProxy):
     """Simulation of a design's beam proxy on MuJoCo (see the module docstring); its
     command is a proxy's configuration (:class:`~softproxy_bench.simulation.Simulation`).
@@ -339,10 +334,11 @@ class MujocoProxy(SkinnedProxy):
     def time_step_limit(design: RobotDesign, scene: Scene) -> tuple[float, str]:
         """The largest time step, s, and what sets it: the tighter of
 
-        - 1.9 times the shortest hinge damping time τ: an overdamped hinge relaxes toward
-          its rest angle by dt/τ of the gap per step with its damping alone, so at dt = 2τ
-          it swings across the gap forever and beyond it grows; at 1.9τ a step leaves 0.9
-          of the gap, which decays;
+        - the hinge springs, integrated explicitly (``implicitfast``): 1.9 times the
+          shortest hinge damping time τ (:func:`~softproxy_bench.hinges.damping_step_limit`
+          at θ = 0): an overdamped hinge relaxes toward its rest angle by dt/τ of the gap
+          per step with its damping alone, so at dt = 2τ it swings across the gap forever
+          and beyond it grows; at 1.9τ a step leaves 0.9 of the gap, which decays;
         - on a floor, the step at which a soft contact's resting sink under gravity g,
           (1 − d)·d·g·(ζ·τ_c)², reaches the smallest frame radius (the neutral fibre at the
           floor), with each pair's impedance d, damping ratio ζ and time constant
@@ -351,7 +347,7 @@ class MujocoProxy(SkinnedProxy):
         """
         limits = [
             (
-                DAMPING_STEP_LIMIT * min(beam.damping_time for beam in design.beams),
+                damping_step_limit(min(beam.damping_time for beam in design.beams)),
                 f"{DAMPING_STEP_LIMIT} times the shortest hinge damping time τ (2τ is where "
                 "a hinge's relaxation stops decaying)",
             )
@@ -377,7 +373,13 @@ class MujocoProxy(SkinnedProxy):
         check_time_step(dt, *self.time_step_limit(design, scene))
         self.design, self.scene = design, scene
         self.model = build_spec(design, scene, dt).compile()
+        # The model's time step, fixed with its armatures (build_spec); model.opt builds a
+        # new wrapper at every read, and each step's controls need the step.
+        self._dt = float(self.model.opt.timestep)
         self.data = mujoco.MjData(self.model)
+        # MuJoCo's warning counters, a view of the data's own: reading them through
+        # data.warning builds a new array at every step.
+        self._warnings = self.data.warning.number
         self._init_skeleton(design)
         self._frame_rows = self._frames()
         # The state points' two frames as rows of the same poses: fixed by the model, so
@@ -406,7 +408,7 @@ class MujocoProxy(SkinnedProxy):
     # Simulation protocol -------------------------------------------------------------------
     @property
     def dt(self) -> float:
-        return float(self.model.opt.timestep)
+        return self._dt
 
     @property
     def time(self) -> float:
@@ -463,15 +465,18 @@ class MujocoProxy(SkinnedProxy):
         data = self.data
         # MuJoCo resets the state itself on a bad position, velocity or acceleration (the
         # run would go on from rest) and only counts a warning.
-        if data.warning.number[_BAD_STATE].any():
+        if any(self._warnings[warning] for warning in _BAD_STATE):
             raise SimulationDiverged(
                 f"MuJoCo reported a non-finite or huge position, velocity or acceleration "
                 f"and reset its state, at t = {self.time:.3f} s"
             )
-        # Array methods rather than np.all/np.max: half the cost.
-        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        # Squared norms: non-finite where an entry is (or beyond 1e154, far past the 1e10
+        # at which MuJoCo itself calls a state bad), at a quarter of np.isfinite(·).all()'s
+        # cost. The largest |coordinate| by the ufunc's reduce skips ndarray.max's wrapper.
+        qpos, qvel = data.qpos, data.qvel
+        if not math.isfinite(qpos.dot(qpos) + qvel.dot(qvel)):
             raise SimulationDiverged(f"MuJoCo state became non-finite at t = {self.time:.3f} s")
-        if np.abs(data.xpos).max() > MAX_POSITION:
+        if np.maximum.reduce(np.abs(data.xpos), axis=None) > MAX_POSITION:
             raise SimulationDiverged(
                 f"a body left the {MAX_POSITION} m box at t = {self.time:.3f} s"
             )
