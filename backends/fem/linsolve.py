@@ -209,10 +209,11 @@ class Pardiso:
 
     def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
         # One MKL thread for the call, whatever MKL's global and per-domain settings: MKL
-        # threaded sums in a varying order, so two runs of one seed differed at 1e-13
-        # (the envs' determinism check), and a setting made once is undone by whoever
-        # sets MKL's threads later (threadpoolctl does, on leaving its limits). The
-        # thread-local setting takes precedence over both; the caller's is restored.
+        # threaded sums in a varying order, so two runs of one seed differed (the envs'
+        # determinism check, after other tests had set MKL's threads). Setting PARDISO's
+        # domain to one thread, once or at every call, did not prevent it; the
+        # thread-local setting, which takes precedence over both, does. The caller's is
+        # restored.
         previous = self._local_threads(ctypes.c_int(1))
         try:
             self._solver.set_phase(phase)
