@@ -153,10 +153,10 @@ def _tap_mujoco(sim: Any, fire: Callable[[float], None]) -> Untap:
 
 
 def _tap_pybullet(sim: Any, fire: Callable[[float], None]) -> Untap:
-    """The pybullet proxy takes ``params.substeps`` engine steps per physics step and
+    """The pybullet proxy takes ``settings.substeps`` engine steps per physics step and
     advances its clock after them: the state after the last one is at ``time + dt``."""
     step, substep = sim.step, sim._substep
-    per, count = sim.params.substeps, 0
+    per, count = sim.settings.substeps, 0
 
     def tapped_step(n: int = 1) -> None:
         nonlocal count
