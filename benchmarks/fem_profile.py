@@ -20,9 +20,9 @@ import resource
 import time
 
 import gymnasium as gym
-from rtf import scripted_action
 
 import softproxy_bench  # noqa: F401
+from softproxy_bench.bench.measure import speed_action
 
 # (label, module file, function): the phases of CableRobot._substep.
 PHASES = (
@@ -50,12 +50,12 @@ def run(env_id: str, dt: float, steps: int, profile: cProfile.Profile | None) ->
     env.reset(seed=0)
     shape = env.action_space.shape
     for k in range(3):
-        env.step(scripted_action("Trunk", shape, k))
+        env.step(speed_action("Trunk", shape, k))
     start = time.perf_counter()
     if profile:
         profile.enable()
     for k in range(3, 3 + steps):
-        env.step(scripted_action("Trunk", shape, k))
+        env.step(speed_action("Trunk", shape, k))
     if profile:
         profile.disable()
     return steps * env.task.control_dt / (time.perf_counter() - start)

@@ -1,11 +1,12 @@
-"""MuJoCo solver and contact settings on the Trunk push: speed and accuracy of each variant.
+"""MuJoCo solver and contact settings on the Trunk push: speed and accuracy of each
+variant.
 
 Each variant is the shipped Trunk-Proxy-v0 MuJoCo model with one setting changed, run on
-benchmarks/rtf.py's scripted push (the trunk keeps pressing the cube, 15 s). Speed: RTF of
-the env steps in process time on one pinned core, best of interleaved rounds (the machine
-is shared: compare within one run). Accuracy: the largest distance, over the push, of the
-cube's centre and of the trunk's tip from their paths in the converged reference
-(Newton tolerance 1e-13). Prints a markdown table.
+the speed workload's push (``softproxy_bench.bench.measure.speed_action``: the trunk keeps
+pressing the cube, 15 s). Speed: RTF of the env steps in process time on one pinned core,
+best of interleaved rounds (the machine is shared: compare within one run). Accuracy: the
+largest distance, over the push, of the cube's centre and of the trunk's tip from their
+paths in the converged reference (Newton tolerance 1e-13). Prints a markdown table.
 
     python benchmarks/mujoco_solver.py [--steps N] [--repeats R] [--dt DT]
 """
@@ -23,8 +24,9 @@ from collections.abc import Callable
 import gymnasium as gym
 import mujoco
 import numpy as np
-from rtf import scripted_action
 from softproxy_bench.backends.mujoco.simulation import MujocoProxy, build_spec
+
+from softproxy_bench.bench.measure import speed_action
 
 ISLAND = int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
 # Collision bits of dynamic contacts, by geom type, giving the same pairs as the shipped
@@ -92,7 +94,7 @@ def push(env, steps: int, record: bool = False) -> tuple[float, np.ndarray]:
     """Process time (s) of the scripted push and, if ``record``, the (steps, 6) cube centre
     and trunk tip after each env step, m."""
     env.reset(seed=0)
-    actions = [scripted_action("Trunk", env.action_space.shape, k) for k in range(steps)]
+    actions = [speed_action("Trunk", env.action_space.shape, k) for k in range(steps)]
     sim, path = env.simulation, []
     start = time.process_time()
     for action in actions:

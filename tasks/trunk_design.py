@@ -19,12 +19,10 @@ Where this model departs from the authors' scene, and why:
   0.156 s on the base half and 0.095 s on the tip half; calibration may slow a DoF (the
   body lags its cables) but never make it faster than that (``calibration.SCALE_RANGE``).
 - 7 segments per half, not the authors' 15 (31 frames): a 13.9 mm segment's chord
-  departs from the arc by ℓ²κ/8 = 0.36 mm at the fitted 15 1/m, against the proxy's 4.9 mm
-  calibration error; the shipped parameters (fitted on 8 segments) fit 7 to 4.93 mm
-  against 4.91 (MuJoCo validation), and the arc test's tip errors are 0.17–0.39 % of a
-  half (0.13–0.30 % with 8). The MuJoCo step is 12 % cheaper than with 8 (RTF 329 against
-  291 at dt = 0.01 s, interleaved in one process; ``benchmarks/rtf.py --env-kwargs
-  '{"n_segments": 8}'`` runs the former).
+  departs from the arc by ℓ²κ/8 = 0.36 mm at the fitted 15 1/m, an order below the
+  proxy's calibration error, and fewer segments make a cheaper step (the measured errors
+  and speeds: ``leaderboards/calibration.md``, ``leaderboards/speed.md``;
+  ``benchmarks/rtf.py --env-kwargs '{"n_segments": 8}'`` runs the former 8).
 """
 
 from __future__ import annotations
