@@ -15,7 +15,12 @@ import softproxy_bench  # noqa: F401  (registers the IDs)
 
 
 def make(env_id: str, backend: str, **kwargs) -> gym.Env:
-    return gym.make(env_id, backend=backend, **fast_kwargs(env_id), **kwargs)
+    """The env on the backend, its action space seeded: a test's sampled actions are the
+    same every run (unseeded, a random action that trips the watchdog made a step without
+    reward terms now and then)."""
+    env = gym.make(env_id, backend=backend, **fast_kwargs(env_id), **kwargs)
+    env.action_space.seed(0)
+    return env
 
 
 def rollout(env: gym.Env, seed: int, n: int) -> tuple[np.ndarray, list[dict]]:
