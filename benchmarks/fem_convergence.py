@@ -2,7 +2,8 @@
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/fem_convergence.py [--quick] [--poisson 0.3]
 
-The beam of ``tests/fem/test_fem_statics.py``: 0.3 × 0.03 × 0.03 m, E = 1e7 Pa, ρ = 1000
+The beam of ``tests/fem/test_fem_statics.py`` (:mod:`softproxy_bench.bench.cantilever`,
+which holds the solve and the references): 0.3 × 0.03 × 0.03 m, E = 1e7 Pa, ρ = 1000
 kg/m³, every node of the x = 0 face fixed, gravity −z, solved by ``solve_static`` (the
 corotational, geometrically nonlinear statics). The sag is the beam axis's at the tip (the
 node at x = L, y = z = a/2), compared with Timoshenko beam theory, δ = q L⁴/(8 E I) +
@@ -23,66 +24,15 @@ finest meshes (46 529 nodes) take ~1 min each and ~4 GB; ``--quick`` skips them.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
-from softproxy_bench.backends.fem import FEMSimulation, Material, QuadraticTetMesh, TetMesh
+from softproxy_bench.backends.fem import Material
 
-LENGTH, SIDE, GRAVITY = 0.3, 0.03, 9.81
+from softproxy_bench.bench.cantilever import LENGTH, SIDE, richardson, static_sag, timoshenko
+
 # Doubling, so that P1 and P2 share node counts row by row (a P2 mesh's nodes are the grid
 # at half its cells' spacing) and each element's meshes refine by one ratio.
 CELLS_ALONG = {"P1": (20, 40, 80, 160), "P2": (10, 20, 40, 80)}
-
-
-def timoshenko(material: Material) -> float:
-    """Tip deflection of the cantilever under its own weight, m (module docstring)."""
-    area, inertia = SIDE**2, SIDE**4 / 12
-    q = material.density * GRAVITY * area
-    shear = material.young / (2 * (1 + material.poisson))
-    bending = q * LENGTH**4 / (8 * material.young * inertia)
-    return bending + q * LENGTH**2 / (2 * 5 / 6 * shear * area)
-
-
-def solve(element: str, along: int, material: Material) -> dict:
-    """The sag, m, node count and timings, s, of one element type on (n, n/10, n/10) cells."""
-    cells = (along, along // 10, along // 10)
-    linear = TetMesh.box(size=(LENGTH, SIDE, SIDE), cells=cells)
-    start = time.perf_counter()
-    mesh = QuadraticTetMesh(linear) if element == "P2" else linear
-    sim = FEMSimulation(mesh, material, fixed=mesh.nodes[:, 0] < 1e-9, gravity=(0, 0, -GRAVITY))
-    setup = time.perf_counter() - start
-    start = time.perf_counter()
-    # Tight: the differences between meshes must stand above the solver's tolerance.
-    iterations = sim.solve_static(tol=1e-10)
-    wall = time.perf_counter() - start
-    distance = np.linalg.norm(mesh.nodes - [LENGTH, SIDE / 2, SIDE / 2], axis=1)
-    tip = int(np.argmin(distance))
-    if distance[tip] > 1e-12:
-        raise ValueError(f"no node on the tip's axis for cells {cells}")
-    return {
-        "element": element,
-        "cells": cells,
-        "h": LENGTH / along,
-        "nodes": mesh.n_nodes,
-        "sag": float(mesh.nodes[tip, 2] - sim.positions[tip, 2]),
-        "setup": setup,
-        "wall": wall,
-        "iterations": iterations,
-    }
-
-
-def richardson(h: np.ndarray, sag: np.ndarray) -> tuple[float, float] | None:
-    """(δ*, p) with δ_h = δ* + C hᵖ through three (h, δ) points refined by one ratio r:
-    p = log((δ₁ − δ₀)/(δ₂ − δ₁)) / log r, δ* = δ₂ + (δ₂ − δ₁)/(rᵖ − 1); None when the
-    three are not monotone (no such p)."""
-    ratio = h[0] / h[1]
-    if not np.isclose(h[1] / h[2], ratio, rtol=1e-12):
-        raise ValueError(f"refinements by {ratio} then {h[1] / h[2]}: one ratio needed")
-    steps = np.diff(sag)
-    if not steps[0] * steps[1] > 0:
-        return None
-    p = float(np.log(steps[0] / steps[1]) / np.log(ratio))
-    return float(sag[2] + steps[1] / (ratio**p - 1)), p
 
 
 def main() -> None:
@@ -95,7 +45,7 @@ def main() -> None:
     rows = []
     for element, sizes in CELLS_ALONG.items():
         for along in sizes[:-1] if args.quick else sizes:
-            rows.append(solve(element, along, material))
+            rows.append(static_sag(element, along, material))
     for element in CELLS_ALONG:
         mine = [r for r in rows if r["element"] == element]
         for k, r in enumerate(mine):

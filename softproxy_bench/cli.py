@@ -843,7 +843,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     records = [r for r in store.read_records(out)[0] if r["run_id"] in ran]
     if records:
         md, png = leaderboard.write(records, out)
-        print(f"leaderboard {md}, plot {png}")
+        print(f"leaderboard {md}" + ("" if png is None else f", plot {png}"))
     return 1 if result.failed else 0
 
 
@@ -863,7 +863,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         )
     md, png = leaderboard.write(records, args.out or folder)
     print(leaderboard.markdown(records))
-    print(f"leaderboard {md}, plot {png}")
+    print(f"leaderboard {md}" + ("" if png is None else f", plot {png}"))
     return 0
 
 

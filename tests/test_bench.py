@@ -273,6 +273,58 @@ def test_a_direct_fem_learner_is_named_apart_and_needs_a_budget():
         AgentSpec("sb3-ppo", timesteps=10, trained_on="mujoco")
 
 
+#: The peers alone, at their coarsest: the 189-node cantilever, 7-segment proxies, no rod.
+PEERS = Suite(
+    name="peers-only",
+    grids=(),
+    budget=Budget(peers_grids=((21, 3, 3),), peers_segments=(7,), peers_rod_elements=()),
+    measurements=("peers",),
+)
+
+
+def test_the_peers_measurement_sets_the_fem_beside_mujocos_flex_and_beam_theory(tmp_path):
+    path = tmp_path / "peers.json"
+    path.write_text(json.dumps(PEERS.as_dict()))
+    out = tmp_path / "out"
+    assert cli.main(bench_argv(path, out)) == 0
+    tables = read(store.record_path(out, "peers"))["metrics"]["peers"]
+    cantilever, arc = tables["cantilever"], tables["arc"]
+    # The reference: 0.3 × 0.03 × 0.03 m, E = 1e7 Pa, ν = 0.3, ρ = 1000 kg/m³ under its
+    # weight. Timoshenko's shear term over Euler–Bernoulli's sag is 4EI/(κGAL²) =
+    # 2(1 + ν)/(3κ)·(a/L)², κ = 5/6: 1.04 %.
+    q, inertia = 1000 * 9.81 * 0.03**2, 0.03**4 / 12
+    euler_bernoulli = q * 0.3**4 / (8 * 1e7 * inertia)
+    reference = cantilever["timoshenko"]
+    assert reference / euler_bernoulli == pytest.approx(1 + 2 * 1.3 / 2.5 * 0.1**2, rel=1e-12)
+    rows = {r["model"]: r for r in cantilever["rows"]}
+    assert set(rows) == {"FEM P1", "FEM P2", "flex full", "flex quadratic"}
+    assert all(r["nodes"] == 189 and r["dofs"] == 540 for r in rows.values())  # matched
+    assert all(r["rate"] > 0 for r in rows.values())
+    # On 2 × 2 cells across, linear tets lock (the FEM's and the flex's alike: ≥ 30 % too
+    # stiff); quadratic elements on the same nodes are within 5 % of beam theory.
+    for model in ("FEM P1", "flex full"):
+        assert rows[model]["sag"] < 0.7 * reference
+    for model in ("FEM P2", "flex quadratic"):
+        assert rows[model]["sag"] == pytest.approx(reference, rel=0.05)
+    # The flex has no static solver: its quasi-static steps land where it settles dynamically.
+    for model in ("flex full", "flex quadratic"):
+        settled, _ = rows[model]["dynamic"]
+        assert settled == pytest.approx(rows[model]["sag"], rel=1e-3)
+    # The proxies' 7-segment arcs: a chord polygon's tip error, second order in the
+    # segment length (0.17 % of L at 7 segments, 0.02 % at 20); both backends alike.
+    assert arc["rods"] == [] and {r["model"] for r in arc["rows"]} == {
+        "MuJoCo proxy",
+        "pybullet proxy",
+    }
+    errors = [r["error"] for r in arc["rows"] if r["dt"] == 0.01]
+    assert len(errors) == 2 and max(errors) < 0.0025 * 0.1
+    assert abs(errors[0] - errors[1]) < 1e-5
+    markdown = (out / "leaderboard.md").read_text()
+    assert markdown.startswith("Records: 1 runs and measurements of suite peers-only.")
+    assert "## Peers" in markdown and "| FEM P2 | 10×1×1 cells | 189 | 540 |" in markdown
+    assert "no PyElastica rows in this run" in markdown
+
+
 def test_the_leaderboard_command_writes_into_a_folder_and_refuses_an_empty_one(
     tmp_path, finished, capsys
 ):

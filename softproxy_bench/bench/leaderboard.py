@@ -5,7 +5,8 @@ success, outcome and return, their gap, the tracking error), which depend on the
 the seeds alone; the wall times, which depend on the machine too; and, for the runs that
 learned their policy, the frugality table (what learning cost against what it earned on
 the FEM). Then the robot's measurements: the speed table in the paper's layout and the
-proxy variants' errors against the FEM. The plot has a panel per robot: the outcome (the
+proxy variants' errors against the FEM. Last, the suite's peers: MuJoCo's flex against
+the FEM core, PyElastica's rod against the proxies. The plot has a panel per robot: the outcome (the
 Trunk's cube–goal distance, the Multigait's forward distance) over the first transfer
 episode of each run that learned its policy (of every run where none did), the FEM solid
 and the proxy's own episode dashed in the same colour.
@@ -235,16 +236,36 @@ def _measurements(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _peers(record: dict[str, Any]) -> list[str]:
+    from softproxy_bench.bench import peers
+
+    tables = record["metrics"]["peers"]
+    return [
+        f"Measured side by side in one run ({_machine([record])}, sharing it with the "
+        "suite's other work: compare within a table). The settings and sources are "
+        "`softproxy_bench.bench.peers`'s docstring.",
+        "",
+        "### Cantilever: MuJoCo's 3-D flex against the FEM core",
+        "",
+        *peers.cantilever_lines(tables["cantilever"]),
+        "",
+        "### Constant-curvature arc: PyElastica's rod against the proxies",
+        "",
+        *peers.arc_lines(tables["arc"]),
+    ]
+
+
 def markdown(records: list[dict[str, Any]]) -> str:
     """The leaderboard's markdown: how many runs; per robot its results table, its wall
     times, for runs that learned its frugality table, and its measurements (speed,
-    calibration errors)."""
+    calibration errors); then the suite's peers."""
     lines: list[str] = [_count(records), ""]
     runs = _robots([r for r in records if _is_run(r)])
     measured: dict[str, list[dict[str, Any]]] = {}
     for record in records:
         if not _is_run(record):
             measured.setdefault(record["config"]["robot"], []).append(record)
+    suite_wide = measured.pop("", [])
     for robot in sorted(set(runs) | set(measured)):
         lines += [f"## {robot}", ""]
         if group := runs.get(robot):
@@ -254,6 +275,8 @@ def markdown(records: list[dict[str, Any]]) -> str:
                 lines += ["Frugality: learning's cost against the FEM result:", ""]
                 lines += [*_frugality(learned), ""]
         lines += _measurements(measured.get(robot, []))
+    for record in suite_wide:
+        lines += ["## Peers", "", *_peers(record), ""]
     return "\n".join(lines)
 
 
@@ -291,11 +314,14 @@ def plot(records: list[dict[str, Any]], path: str | Path) -> Path:
     return path
 
 
-def write(records: list[dict[str, Any]], out: str | Path) -> tuple[Path, Path]:
+def write(records: list[dict[str, Any]], out: str | Path) -> tuple[Path, Path | None]:
     """Write ``leaderboard.md`` and ``leaderboard.png`` into the folder ``out``, or, for
-    ``out`` ending in ``.md``, that file and the PNG of its name beside it."""
+    ``out`` ending in ``.md``, that file and the PNG of its name beside it; no PNG (None)
+    for measurements alone, which have no transfer episode to plot."""
     out = Path(out)
     md = out if out.suffix == ".md" else out / "leaderboard.md"
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(markdown(records) + "\n")
+    if not any(_is_run(r) for r in records):
+        return md, None
     return md, plot(records, md.with_suffix(".png"))

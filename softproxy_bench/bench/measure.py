@@ -11,6 +11,9 @@
   surface-point distance (m) over the snapshots of the calibration trajectory and of the
   held-out one (:func:`softproxy_bench.calibration.proxy_errors`), against the references
   the backend's shipped record was fitted to.
+- ``peers`` (once per suite): MuJoCo's 3-D flex against the FEM core on a cantilever, and
+  PyElastica's Cosserat rod against the proxies on a constant-curvature arc
+  (:mod:`softproxy_bench.bench.peers`), at the budget's ``peers_*`` sizes.
 """
 
 from __future__ import annotations
@@ -126,7 +129,25 @@ def _calibration_table(config: MeasureConfig) -> list[dict[str, Any]]:
     return rows
 
 
+def _peers_tables(config: MeasureConfig) -> dict[str, Any]:
+    from softproxy_bench.bench import peers  # MuJoCo flex, both proxies and the FEM core
+
+    budget = config.budget
+
+    def given(value: tuple | None, default: tuple) -> tuple:
+        return default if value is None else value
+
+    return {
+        "cantilever": peers.cantilever(given(budget.peers_grids, peers.GRIDS)),
+        "arc": peers.arcs(
+            given(budget.peers_segments, peers.PROXY_SEGMENTS),
+            given(budget.peers_rod_elements, peers.ROD_ELEMENTS),
+        ),
+    }
+
+
 def measure(config: MeasureConfig) -> dict[str, Any]:
-    """The measurement's metrics: ``{"speed": rows}`` or ``{"calibration": rows}``."""
-    table = {"speed": _speed_table, "calibration": _calibration_table}[config.kind]
-    return {config.kind: table(config)}
+    """The measurement's metrics: ``{"speed": rows}``, ``{"calibration": rows}`` or
+    ``{"peers": {"cantilever": ..., "arc": ...}}``."""
+    table = {"speed": _speed_table, "calibration": _calibration_table, "peers": _peers_tables}
+    return {config.kind: table[config.kind](config)}

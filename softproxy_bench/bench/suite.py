@@ -21,7 +21,9 @@ __all__ = [
     "MEASUREMENTS",
     "NOMINAL_MUJOCO",
     "PAPER_NOISE_LEVELS",
+    "ROBOT_MEASUREMENTS",
     "SUITES",
+    "SUITE_MEASUREMENTS",
     "AgentSpec",
     "Budget",
     "Grid",
@@ -139,6 +141,10 @@ class Budget:
         n_envs: parallel envs of a training run.
         speed_steps: env steps of one speed measurement of a proxy (best of
             ``speed_repeats``); ``speed_fem_steps``: of the FEM (one run).
+        peers_grids: the peers measurement's cantilever node grids (nodes per axis);
+            ``peers_segments``: its proxies' segment counts on the arc;
+            ``peers_rod_elements``: its PyElastica rods' element counts (empty: no rod,
+            and no PyElastica needed). None: :mod:`~softproxy_bench.bench.peers`'s own.
     """
 
     eval_episodes: int = 10
@@ -151,6 +157,17 @@ class Budget:
     speed_steps: int = 50
     speed_repeats: int = 3
     speed_fem_steps: int = 7
+    peers_grids: tuple[tuple[int, int, int], ...] | None = None
+    peers_segments: tuple[int, ...] | None = None
+    peers_rod_elements: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        # JSON gives lists; a record's budget must compare equal to the suite's.
+        if self.peers_grids is not None:
+            object.__setattr__(self, "peers_grids", tuple(tuple(g) for g in self.peers_grids))
+        for name in ("peers_segments", "peers_rod_elements"):
+            if (value := getattr(self, name)) is not None:
+                object.__setattr__(self, name, tuple(value))
 
 
 @dataclass(frozen=True)
@@ -187,13 +204,18 @@ class RunConfig:
 
 
 #: What a suite can measure once per robot (:mod:`softproxy_bench.bench.measure`).
-MEASUREMENTS = ("speed", "calibration")
+ROBOT_MEASUREMENTS = ("speed", "calibration")
+#: What a suite measures once, for no robot: ``peers``, other simulators beside this
+#: project's models (:mod:`softproxy_bench.bench.peers`).
+SUITE_MEASUREMENTS = ("peers",)
+MEASUREMENTS = ROBOT_MEASUREMENTS + SUITE_MEASUREMENTS
 
 
 @dataclass(frozen=True)
 class MeasureConfig:
-    """One measurement of a suite for one robot: ``speed`` (its IDs × backends) or
-    ``calibration`` (the suite's proxy variants of the robot against the FEM)."""
+    """One measurement of a suite: for one robot, ``speed`` (its IDs × backends) or
+    ``calibration`` (the suite's proxy variants of the robot against the FEM); for the
+    suite (``robot`` empty), ``peers``."""
 
     suite: str
     kind: str
@@ -204,11 +226,17 @@ class MeasureConfig:
     def __post_init__(self) -> None:
         if self.kind not in MEASUREMENTS:
             raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {self.kind!r}")
+        if (self.kind in SUITE_MEASUREMENTS) != (self.robot == ""):
+            raise ValueError(
+                f"measurement {self.kind!r} is taken for "
+                + ("the suite (robot ''), " if self.kind in SUITE_MEASUREMENTS else "a robot, ")
+                + f"got robot {self.robot!r}"
+            )
 
     @property
     def run_id(self) -> str:
-        """``Trunk-speed``, ``Multigait-calibration``."""
-        return f"{self.robot}-{self.kind}"
+        """``Trunk-speed``, ``Multigait-calibration``, ``peers``."""
+        return f"{self.robot}-{self.kind}" if self.robot else self.kind
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -302,8 +330,9 @@ class Suite:
         return runs
 
     def measures(self) -> list[MeasureConfig]:
-        """Each of ``measurements`` for each robot, with the robot's variants."""
-        return [
+        """Each of ``measurements`` for each robot, with the robot's variants; then each
+        of the suite's own (``peers``) once, under the suite's budget."""
+        per_robot = [
             MeasureConfig(
                 self.name,
                 kind,
@@ -313,7 +342,14 @@ class Suite:
             )
             for robot in self.robots
             for kind in self.measurements
+            if kind in ROBOT_MEASUREMENTS
         ]
+        once = [
+            MeasureConfig(self.name, kind, "", (), self.budget)
+            for kind in self.measurements
+            if kind in SUITE_MEASUREMENTS
+        ]
+        return per_robot + once
 
     def units(self) -> list[Unit]:
         """The runs, then the measurements; IDs are unique."""
@@ -355,7 +391,8 @@ PAPER_NOISE_LEVELS = (0.001, 0.01, 0.05, 0.1)
 #: About a minute on 2 cores: the Trunk's shipped policy and scripted push on the
 #: calibrated MuJoCo proxy and a 10 % noise-degraded copy, scored on two goals, then one
 #: transfer episode of 10 env steps (3 s) on the FEM each; the Trunk's speed table (10
-#: proxy env steps, 2 FEM ones) and its variants' calibration errors.
+#: proxy env steps, 2 FEM ones), its variants' calibration errors, and the peers at their
+#: coarsest (the 189-node cantilever, 7-segment proxies, no PyElastica rod).
 SMOKE = Suite(
     name="smoke",
     grids=(
@@ -372,6 +409,9 @@ SMOKE = Suite(
         speed_steps=10,
         speed_repeats=1,
         speed_fem_steps=2,
+        peers_grids=((21, 3, 3),),
+        peers_segments=(7,),
+        peers_rod_elements=(),
     ),
     measurements=MEASUREMENTS,
 )
@@ -388,8 +428,9 @@ _LEARNED_ON_FEM = AgentSpec("sb3-ppo", timesteps=4_000, trained_on="fem")
 #: noise-degraded copy of the calibrated MuJoCo proxy (the paper's levels, two noise
 #: seeds); and the Trunk's direct-FEM baseline, the same recipe with 4 000 env steps on
 #: the FEM. 50 proxy goals; 5 full FEM transfer episodes of the Trunk, 1 of the Multigait
-#: (its start is deterministic). 41 runs, and each robot's speed table and its variants'
-#: calibration errors.
+#: (its start is deterministic). 41 runs; each robot's speed table and its variants'
+#: calibration errors; and the peers (MuJoCo's flex against the FEM core, PyElastica's
+#: rod against the proxies: the ``peers`` extra).
 PAPER = Suite(
     name="paper",
     grids=(
