@@ -14,9 +14,10 @@ Each step of dt:
    (:mod:`.pgs_constraints`; no penalty stiffness);
 4. the impulses are applied to the FEM and the objects, and the step is committed.
 
-Contacts are node-based: a surface node against the floor plane or a box's faces, a box
-corner against the floor. Candidates are those within ``contact_margin`` (m) at the free
-end-of-step positions.
+Contacts: a surface node against the floor plane or a box's faces, a box corner against
+the floor, and a box's corners against the surface's triangles and its edges against the
+surface's edges (which a box corner or edge would otherwise pass between nodes through).
+Candidates are those within ``contact_margin`` (m) at the free end-of-step positions.
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ from .integrator import FEMSimulation
 from .mesh import TetMesh
 from .pgs_constraints import (
     ConstraintSet,
+    Surface,
     add_body_floor_contacts,
+    add_box_surface_contacts,
     add_floor_contacts,
     add_node_body_contacts,
     by_tag,
@@ -150,8 +153,10 @@ class CableRobot:
         self._state_map, self._surface_map = design_embeddings(self.mesh, design)
         fixed = np.zeros(self.mesh.n_nodes, dtype=bool)
         fixed[self.fem.fixed_nodes] = True
-        boundary = np.unique(self.mesh.boundary_faces())
+        faces = self.mesh.boundary_faces()
+        boundary = np.unique(faces)
         self._contact_nodes = boundary[~fixed[boundary]]
+        self._surface = Surface.of(faces)
         self.bodies = {obj.name: RigidBody(obj, np.asarray(scene.gravity)) for obj in scene.objects}
         self._ramp = CommandRamp(
             low=np.array([-c.stroke_max for c in design.cables] + [design.base.range[0]]),
@@ -228,6 +233,9 @@ class CableRobot:
             if floor is not None:
                 add_body_floor_contacts(rows, floor, b, body, motion, h, self.margin)
             add_node_body_contacts(rows, b, body, motion, nodes, x, v, h, mu_objects, self.margin)
+            add_box_surface_contacts(
+                rows, b, body, motion, self._surface, x, v, h, mu_objects, self.margin
+            )
         return rows
 
     def _prediction_error(self, rows: ConstraintSet, result, x: np.ndarray) -> float:

@@ -41,7 +41,9 @@ __all__ = [
     "ConstraintSet",
     "ConstraintSolution",
     "PGSResult",
+    "Surface",
     "add_body_floor_contacts",
+    "add_box_surface_contacts",
     "add_floor_contacts",
     "add_node_body_contacts",
     "by_tag",
@@ -313,6 +315,126 @@ def _body_rows(n_rigid: int, b: int, arm: np.ndarray, directions, sign: float) -
     return rows
 
 
+# An edge–edge contact needs the two edges at least this far from parallel (sine of their
+# angle): the normal is their cross product, whose direction errs by an edge's own error
+# over this sine; a box edge lying along a surface edge also crosses the surface's other
+# edges, which are not parallel to it.
+_MIN_EDGE_SINE = 0.1
+# An edge–edge normal must lie in both edges' cones of outward normals (between the
+# normals of the two faces that meet there); each cone is widened by this angle, rad: a
+# flat surface edge's cone is a single direction, which deformation tilts by a little.
+_CONE_SLACK = np.radians(10.0)
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A FEM body's closed boundary, precomputed once for its contacts with boxes.
+
+    Attributes:
+        nodes: (S,) mesh indices of the boundary nodes.
+        triangles: (F, 3) boundary triangles, counter-clockwise seen from outside, as
+            indices into ``nodes``.
+        edges: (E, 2) the triangles' edges, each once, as indices into ``nodes``.
+        edge_faces: (E, 2) the two triangles that share each edge.
+    """
+
+    nodes: np.ndarray
+    triangles: np.ndarray
+    edges: np.ndarray
+    edge_faces: np.ndarray
+
+    @classmethod
+    def of(cls, faces: np.ndarray) -> Surface:
+        """From outward (F, 3) faces on mesh node indices (``TetMesh.boundary_faces``).
+
+        Raises:
+            ValueError: an edge is not shared by exactly two faces (an open surface).
+        """
+        nodes, inverse = np.unique(faces, return_inverse=True)
+        triangles = inverse.reshape(-1, 3)
+        sides = np.sort(triangles[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+        edges, index, counts = np.unique(sides, axis=0, return_inverse=True, return_counts=True)
+        if np.any(counts != 2):
+            raise ValueError(f"{np.sum(counts != 2)} surface edge(s) not shared by two faces")
+        # Sorting the sides by edge puts each edge's two sides next to each other.
+        edge_faces = (np.argsort(index.reshape(-1), kind="stable") // 3).reshape(-1, 2)
+        return cls(nodes, triangles, edges, edge_faces)
+
+
+def _box_edges(local_corners: np.ndarray) -> np.ndarray:
+    """(12, 2) corner index pairs of a box's edges (corners differing on one axis)."""
+    differs = np.sum(local_corners[:, None] != local_corners[None], axis=2) == 1
+    return np.argwhere(np.triu(differs))
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    return vectors / np.maximum(np.linalg.norm(vectors, axis=-1, keepdims=True), 1e-300)
+
+
+def _in_cone(direction: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Whether unit ``direction`` (..., 3) lies within ``_CONE_SLACK`` of the cone between
+    two unit normals ``normals`` (..., 2, 3), all normal to the edge they meet at."""
+    mean = _unit(normals.sum(axis=-2))
+    half = np.arccos(np.clip(np.sum(normals[..., 0, :] * mean, axis=-1), -1.0, 1.0))
+    angle = np.arccos(np.clip(np.sum(direction * mean, axis=-1), -1.0, 1.0))
+    return angle <= half + _CONE_SLACK
+
+
+def _outcodes(local: np.ndarray, half: np.ndarray, margin: float) -> np.ndarray:
+    """(S,) bit k of node s set where it lies beyond side k (−x, −y, −z, +x, +y, +z) of
+    the box inflated by ``margin`` (m); ``local`` (S, 3) the nodes in the box's frame, m."""
+    beyond = np.concatenate([local < -half - margin, local > half + margin], axis=1)
+    return np.packbits(beyond, axis=1, bitorder="little")[:, 0]
+
+
+def _near_box(codes: np.ndarray, simplices: np.ndarray) -> np.ndarray:
+    """Indices of the simplices (K, n) on nodes with ``codes`` whose bounding box meets the
+    inflated box: those not wholly beyond one of its sides."""
+    return np.flatnonzero(np.bitwise_and.reduce(codes[simplices], axis=1) == 0)
+
+
+def _segment_distance(points: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Distances, m, of points (P, 1, 3) from segments (K, 3) → (P, K)."""
+    along = end - start
+    t = np.sum((points - start) * along, axis=-1) / np.maximum(np.sum(along * along, -1), 1e-300)
+    closest = start + np.clip(t, 0.0, 1.0)[..., None] * along
+    return np.linalg.norm(points - closest, axis=-1)
+
+
+def _triangle_normals(corners: np.ndarray) -> np.ndarray:
+    """Unit outward normals (..., 3) of triangles (..., 3, 3) wound counter-clockwise."""
+    a, b, c = corners[..., 0, :], corners[..., 1, :], corners[..., 2, :]
+    return _unit(cross(b - a, c - a))
+
+
+def _project_on_triangles(
+    points: np.ndarray, corners: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points (P, 3) against triangles (K, 3, 3), m.
+
+    Returns:
+        (P, K) heights above the triangles' planes along their outward normals, m; (P, K, 3)
+        barycentric weights of the points' projections on the planes; (P, K) distances
+        from the triangles, m; (K, 3) the unit outward normals.
+    """
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    normal = _triangle_normals(corners)
+    offset = points[:, None] - a  # (P, K, 3)
+    height = np.sum(offset * normal, axis=-1)
+    e1, e2 = b - a, c - a
+    d11, d12, d22 = np.sum(e1 * e1, -1), np.sum(e1 * e2, -1), np.sum(e2 * e2, -1)
+    p1, p2 = np.sum(offset * e1, -1), np.sum(offset * e2, -1)
+    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
+    wb, wc = (d22 * p1 - d12 * p2) / det, (d11 * p2 - d12 * p1) / det
+    weights = np.stack([1.0 - wb - wc, wb, wc], axis=-1)
+    sides = np.stack(
+        [_segment_distance(points[:, None], s, e) for s, e in ((a, b), (b, c), (c, a))]
+    )
+    inside = np.all(weights >= 0.0, axis=-1)
+    distance = np.where(inside, np.abs(height), sides.min(axis=0))
+    return height, weights, distance, normal
+
+
 def add_floor_contacts(
     rows: ConstraintSet,
     floor: Floor,
@@ -393,6 +515,206 @@ def add_node_body_contacts(
         rows.add_contact(
             q, _node_rows(node, (normal, t1, t2)), rigid, mu, tag=("object", b, int(node))
         )
+
+
+class _SurfaceContact(NamedTuple):
+    """A box point against a point interpolated on the surface, with ``weights`` (k,) on
+    the surface's nodes ``nodes`` (k,); ``normal`` points from the surface toward the box
+    and ``gap`` is along it, m (≥ 0 separated)."""
+
+    point: np.ndarray
+    normal: np.ndarray
+    gap: float
+    nodes: np.ndarray
+    weights: np.ndarray
+    tag: tuple
+
+
+def _corner_triangle_contacts(
+    b: int,
+    body: RigidBody,
+    corners: np.ndarray,
+    local: np.ndarray,
+    x: np.ndarray,
+    surface: Surface,
+    candidates: np.ndarray,
+    margin: float,
+) -> list[_SurfaceContact]:
+    """Box corners within ``margin`` (m) of the surface or inside the body, each against
+    its nearest candidate triangle, where its projection falls on that triangle.
+
+    Args:
+        corners: (8, 3) the box's corners, m.
+        local: (S, 3) the surface nodes in the box's frame, m: a corner outside the
+            candidates' bounding box there is far from the surface, and skipped.
+        x: (S, 3) the surface nodes, m.
+        candidates: indices of the triangles near the box.
+    """
+    triangles = surface.triangles[candidates]
+    nodes = local[triangles].reshape(-1, 3)
+    low, high = nodes.min(axis=0) - margin, nodes.max(axis=0) + margin
+    near = np.flatnonzero(np.all((body.local_corners > low) & (body.local_corners < high), 1))
+    if not near.size:
+        return []
+    vertices = x[triangles]
+    height, weights, distance, normal = _project_on_triangles(corners[near], vertices)
+    longest = np.linalg.norm(vertices - np.roll(vertices, 1, axis=1), axis=-1).max(axis=1)
+    nearest = np.argmin(distance, axis=1)
+    contacts = []
+    for i, (corner, k) in enumerate(zip(near, nearest, strict=True)):
+        # A corner whose nearest point is on a triangle's rim faces a surface edge or
+        # node: the edge–edge and node–face rows see it. One deeper than the triangle
+        # is wide has not entered through it: the triangle's plane says nothing there.
+        on_triangle = np.all(weights[i, k] >= 0.0)
+        if on_triangle and -longest[k] < height[i, k] < margin:
+            tag = ("object-corner", b, int(corner), int(candidates[k]))
+            contact = _SurfaceContact(
+                corners[corner], normal[k], height[i, k], triangles[k], weights[i, k], tag
+            )
+            contacts.append(contact)
+    return contacts
+
+
+def _box_face_normals(local_corners: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(12, 2, 3) outward normals, box frame, of the two faces meeting at each box edge."""
+    start, end = local_corners[edges[:, 0]], local_corners[edges[:, 1]]
+    axes = np.eye(3)[None] * np.sign(start)[:, None, :]  # (12, 3, 3): ±e_k on row k
+    return axes[start == end].reshape(len(edges), 2, 3)
+
+
+def _edge_edge_contacts(
+    b: int,
+    body: RigidBody,
+    corners: np.ndarray,
+    rotation: np.ndarray,
+    x: np.ndarray,
+    surface: Surface,
+    candidates: np.ndarray,
+    margin: float,
+) -> list[_SurfaceContact]:
+    """Box edges against candidate surface edges: the closest points of the two segments,
+    interior to both and less than ``margin`` (m) apart or crossed by less than the
+    surface edge's length, with the normal (the edges' cross product) in both edges'
+    cones of outward normals.
+
+    Args:
+        corners: (8, 3) the box's corners, m.
+        rotation: (3, 3) the box's orientation.
+        x: (S, 3) the surface nodes, m.
+        candidates: indices of the surface edges near the box.
+    """
+    box_edges = _box_edges(body.local_corners)
+    edges = surface.edges[candidates]
+    p0, q0 = corners[box_edges[:, 0]], x[edges[:, 0]]
+    d, e = corners[box_edges[:, 1]] - p0, x[edges[:, 1]] - q0
+    dd, ee, de = np.sum(d * d, 1)[:, None], np.sum(e * e, 1)[None], d @ e.T
+    dr = np.sum(d * p0, 1)[:, None] - d @ q0.T  # d · (p0 − q0), (12, K)
+    er = p0 @ e.T - np.sum(e * q0, 1)[None]
+    sq = dd * ee - de * de  # |d × e|²
+    # The closest points of the two lines, p0 + s d and q0 + t e.
+    s = (de * er - dr * ee) / np.maximum(sq, 1e-300)
+    t = (dd * er - de * dr) / np.maximum(sq, 1e-300)
+    interior = (sq > _MIN_EDGE_SINE**2 * dd * ee) & (s > 0) & (s < 1) & (t > 0) & (t < 1)
+    i, k = np.nonzero(interior)
+    if not i.size:
+        return []
+    s, t = s[i, k], t[i, k]
+    box_normals = _box_face_normals(body.local_corners, box_edges[i]) @ rotation.T
+    normal = _unit(cross(d[i], e[k]))
+    # From the surface toward the box: against the box's outward normals at its edge.
+    normal *= -np.sign(np.sum(normal * box_normals.sum(axis=1), 1))[:, None]
+    p_box = p0[i] + s[:, None] * d[i]
+    gap = np.sum(normal * (p_box - q0[k] - t[:, None] * e[k]), axis=1)
+    faces = x[surface.triangles[surface.edge_faces[candidates[k]]]]  # (n, 2, 3, 3)
+    # Crossed deeper than the surface edge is long, the pair is no longer local: the
+    # cones describe the two bodies only near their edges.
+    valid = (
+        (gap < margin)
+        & (gap > -np.sqrt(ee[0, k]))
+        & _in_cone(-normal, box_normals)
+        & _in_cone(normal, _triangle_normals(faces))
+    )
+    contacts = []
+    for j in np.flatnonzero(valid):
+        tag = ("object-edge", b, int(i[j]), int(candidates[k[j]]))
+        weights = np.array([1.0 - t[j], t[j]])
+        contact = _SurfaceContact(p_box[j], normal[j], gap[j], edges[k[j]], weights, tag)
+        contacts.append(contact)
+    return contacts
+
+
+def _add_surface_contact(
+    rows: ConstraintSet,
+    b: int,
+    motion: Motion,
+    nodes: np.ndarray,
+    v_free: np.ndarray,
+    contact: _SurfaceContact,
+    h: float,
+    mu: float,
+) -> None:
+    """One contact block of box ``b`` with the surface: the FEM side interpolates the
+    contact's mesh ``nodes`` (k,) with its weights."""
+    v, w, centre, _ = motion
+    arm = contact.point - centre
+    directions = (contact.normal, *_tangents(contact.normal))
+    slip = v + cross(w, arm) - contact.weights @ v_free[nodes]
+    q = [contact.gap, h * directions[1] @ slip, h * directions[2] @ slip]
+    dofs = (3 * nodes[:, None] + np.arange(3)).ravel()
+    fem = [(dofs, -np.outer(contact.weights, d).ravel()) for d in directions]
+    rigid = _body_rows(rows.n_rigid_dofs, b, arm, directions, 1.0)
+    rows.add_contact(q, fem, rigid, mu, tag=contact.tag)
+
+
+def add_box_surface_contacts(
+    rows: ConstraintSet,
+    b: int,
+    body: RigidBody,
+    motion: Motion,
+    surface: Surface,
+    x_free: np.ndarray,
+    v_free: np.ndarray,
+    h: float,
+    mu: float,
+    margin: float,
+) -> None:
+    """Frictional contacts of rigid box ``b``'s corners with the FEM surface's triangles and
+    of its edges with the surface's edges, within ``margin`` (m) or penetrating.
+
+    They complement :func:`add_node_body_contacts` (surface nodes against the box's
+    faces), between whose nodes a box corner or edge would otherwise sink. A corner meets
+    its nearest triangle along the triangle's normal; an edge crossing a surface edge
+    meets it along their cross product. The FEM side of a row interpolates the triangle's
+    (the edge's) nodes at the contact point. Where a node row sees the same touch (a
+    corner on a node), the two rows share its load: redundant rows leave W singular,
+    which PGS and its polish handle. Only the surface triangles and edges whose bounding
+    boxes, in the box's frame, come within ``margin`` of the box are examined.
+
+    Args:
+        x_free, v_free: (N, 3) the FEM's free end-of-step positions (m), velocities (m/s).
+        h: step, s.
+        mu: Coulomb coefficient between the FEM and the box.
+    """
+    _, _, centre, quat = motion
+    rotation = quat_to_matrix(quat)
+    x = x_free[surface.nodes]
+    local = (x - centre) @ rotation
+    corners = centre + body.local_corners @ rotation.T
+    codes = _outcodes(local, body.half, margin)
+    if np.bitwise_and.reduce(codes):  # the whole surface beyond one side of the box
+        return
+    contacts = []
+    triangles = _near_box(codes, surface.triangles)
+    if triangles.size:
+        contacts += _corner_triangle_contacts(
+            b, body, corners, local, x, surface, triangles, margin
+        )
+    edges = _near_box(codes, surface.edges)
+    if edges.size:
+        contacts += _edge_edge_contacts(b, body, corners, rotation, x, surface, edges, margin)
+    for contact in contacts:
+        nodes = surface.nodes[contact.nodes]
+        _add_surface_contact(rows, b, motion, nodes, v_free, contact, h, mu)
 
 
 class ConstraintSolution(NamedTuple):
