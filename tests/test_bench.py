@@ -156,6 +156,21 @@ def test_the_measurements_give_the_speed_table_and_the_shipped_calibration_error
     assert "| calibrated-mujoco | mujoco |" in markdown and f"({percent:.1f} %)" in markdown
 
 
+def test_the_by_goal_table_gives_each_goals_final_outcomes_over_the_policies(finished):
+    records = [read(store.record_path(finished, run.run_id)) for run in TINY.runs()]
+    acting = [r for r in records if r["config"]["agent"]["name"] != "random"]
+    (seed,) = {episode["seed"] for r in acting for episode in r["series"]}
+    fem = sorted(r["series"][0]["fem"]["distance"][-1] for r in acting)
+    proxy = sorted(r["series"][0]["proxy"]["distance"][-1] for r in acting)
+    assert len(fem) == 2  # the shipped policy on both variants; random actions left out
+    markdown = (finished / "leaderboard.md").read_text()
+    row = (
+        f"| {seed} | 2 | {1000 * (fem[0] + fem[1]) / 2:.2f} | {1000 * fem[0]:.2f}–"
+        f"{1000 * fem[1]:.2f} | {1000 * (proxy[0] + proxy[1]) / 2:.2f} |"
+    )
+    assert row in markdown
+
+
 def test_records_carry_config_seeds_versions_commit_machine_and_series(finished):
     for config in TINY.runs():
         record = json.loads(store.record_path(finished, config.run_id).read_text())

@@ -2,11 +2,13 @@
 
 Per robot, tables with one row per run, in the same order: the results (proxy and FEM
 success, outcome and return, their gap, the tracking error), which depend on the code and
-the seeds alone; the wall times, which depend on the machine too; and, for the runs that
-learned their policy, the frugality table (what learning cost against what it earned on
-the FEM). Then the robot's measurements: the speed table in the paper's layout and the
-proxy variants' errors against the FEM. Last, the suite's peers: MuJoCo's flex against
-the FEM core, PyElastica's rod against the proxies. The plot has a panel per robot: the outcome (the
+the seeds alone; a table by goal (each transfer episode's final outcome over the runs,
+FEM beside proxy), which tells a policy's shortfall from a goal's; the wall times, which
+depend on the machine too; and, for the runs that learned their policy, the frugality
+table (what learning cost against what it earned on the FEM). Then the robot's
+measurements: the speed table in the paper's layout and the proxy variants' errors
+against the FEM. Last, the suite's peers: MuJoCo's flex against the FEM core,
+PyElastica's rod against the proxies. The plot has a panel per robot: the outcome (the
 Trunk's cube–goal distance, the Multigait's forward distance) over the first transfer
 episode of each run that learned its policy (of every run where none did), the FEM solid
 and the proxy's own episode dashed in the same colour.
@@ -89,6 +91,43 @@ def _results(records: list[dict[str, Any]]) -> list[str]:
             ]
         )
     return _table(header, rows)
+
+
+def _by_goal(records: list[dict[str, Any]]) -> list[str]:
+    """Per transfer episode (its reset seed: the goal), the final outcome on the FEM and
+    on the proxy's own episode over the runs that act by a policy (random actions left
+    out): whether the FEM's shortfall is the policy's or the goal's."""
+    key = records[0]["metrics"]["outcome_key"]
+    finals: dict[int, list[tuple[float, float]]] = {}
+    for record in records:
+        if record["config"]["agent"]["name"] == "random":
+            continue
+        for episode in record["series"]:
+            fem, proxy = episode["fem"][key], episode["proxy"][key]
+            if fem and proxy:
+                finals.setdefault(episode["seed"], []).append((fem[-1], proxy[-1]))
+    header = ["seed", "runs", f"FEM {key}, median (mm)", f"FEM {key}, range (mm)"]
+    header += [f"proxy {key}, median (mm)"]
+    rows = []
+    for seed, pairs in sorted(finals.items()):
+        fem = sorted(f for f, _ in pairs)
+        proxy = sorted(p for _, p in pairs)
+        rows.append(
+            [
+                str(seed),
+                str(len(pairs)),
+                _mm(_median(fem)),
+                f"{_mm(fem[0])}–{_mm(fem[-1])}",
+                _mm(_median(proxy)),
+            ]
+        )
+    return _table(header, rows)
+
+
+def _median(values: list[float]) -> float:
+    """The median of sorted ``values``."""
+    n = len(values)
+    return values[n // 2] if n % 2 else (values[n // 2 - 1] + values[n // 2]) / 2
 
 
 def _walls(records: list[dict[str, Any]]) -> list[str]:
@@ -270,6 +309,15 @@ def markdown(records: list[dict[str, Any]]) -> str:
         lines += [f"## {robot}", ""]
         if group := runs.get(robot):
             lines += [_budget(group), "", *_results(group), ""]
+            if any(r["series"] for r in group):
+                lines += [
+                    "By goal: each transfer episode's final outcome over the runs that act "
+                    "by a policy (not random actions), on the FEM and in the proxy's own "
+                    "episode:",
+                    "",
+                    *_by_goal(group),
+                    "",
+                ]
             lines += [f"Wall times ({_machine(group)}):", "", *_walls(group), ""]
             if learned := _learned(group):
                 lines += ["Frugality: learning's cost against the FEM result:", ""]
