@@ -22,6 +22,19 @@ from softproxy_bench.design import Floor
 MU = 0.5  # tan θ* = 0.5: θ* = 26.57°
 
 
+def implicit_euler_slide(theta_deg: float, duration: float, dt: float, alpha: float) -> float:
+    """Distance (m) a rigid block slides in ``duration`` s with a = g (sin θ − μ cos θ)
+    (Coulomb) under implicit Euler with Rayleigh mass damping α (1/s): vₖ = (vₖ₋₁ + h a) /
+    (1 + hα), x = h Σ vₖ. Beyond ½ a t² by (n + 1)/n, less the damping's ~α t/3."""
+    theta = np.radians(theta_deg)
+    a = 9.81 * (np.sin(theta) - MU * np.cos(theta))
+    v, x = 0.0, 0.0
+    for _ in range(round(duration / dt)):
+        v = (v + dt * a) / (1 + dt * alpha)
+        x += dt * v
+    return x
+
+
 def slide_on_incline(theta_deg: float, duration: float = 0.4) -> float:
     """Distance (m) a soft block slides down a plane tilted by θ in ``duration`` s."""
     mesh = TetMesh.box(size=(0.02, 0.02, 0.01), cells=(3, 3, 2))
@@ -51,15 +64,13 @@ def test_block_sticks_below_friction_angle(theta):
 
 @pytest.mark.parametrize("theta", [27.6, 35.0])
 def test_block_slides_above_friction_angle(theta):
-    """Above it the block slides with a = g (sin θ − μ cos θ) (Coulomb).
-
-    5 %: near θ* the net force is a small difference, so this checks the friction force
-    itself to ≈ 0.1 % at 27.6° (measured slide: +1.1 % at both angles; the rest is the
-    block's elastic start-up and Rayleigh mass damping).
-    """
-    t = 0.4
-    expected = 0.5 * 9.81 * (np.sin(np.radians(theta)) - MU * np.cos(np.radians(theta))) * t**2
-    assert slide_on_incline(theta, t) == pytest.approx(expected, rel=0.05)
+    """Above it the block slides as a rigid block under Coulomb friction, integrated as
+    the FEM integrates (:func:`implicit_euler_slide`, α = 0.1 1/s), within 1 %: near θ*
+    the net force is a small difference, so at 27.6° this checks the friction force itself
+    to ≈ 0.05 % (measured +0.06 % and 0.00 %; against ½ a t², +1.1 %); the rest is the
+    block's elastic start-up."""
+    expected = implicit_euler_slide(theta, 0.4, dt=0.01, alpha=0.1)
+    assert slide_on_incline(theta, 0.4) == pytest.approx(expected, rel=0.01)
 
 
 def slide_on_barrier_floor(theta_deg: float, duration: float = 0.4) -> float:
@@ -94,12 +105,12 @@ def test_barrier_floor_holds_a_block_set_on_it_below_the_friction_angle(theta):
 
 @pytest.mark.parametrize("theta", [27.6, 35.0])
 def test_barrier_floor_slides_a_block_set_on_it_as_coulomb(theta):
-    """Above the friction angle, from the first contact step: a = g (sin θ − μ cos θ) within
-    5 % (measured +1.3 % and +1.1 %; a first step without friction over-slid +109 % at
+    """Above the friction angle, from the first contact step: as a rigid block under
+    Coulomb friction integrated as the FEM integrates (:func:`implicit_euler_slide`) within
+    1 % (measured +0.19 % and +0.02 %; a first step without friction over-slid +109 % at
     27.6°)."""
-    t = 0.4
-    expected = 0.5 * 9.81 * (np.sin(np.radians(theta)) - MU * np.cos(np.radians(theta))) * t**2
-    assert slide_on_barrier_floor(theta, t) == pytest.approx(expected, rel=0.05)
+    expected = implicit_euler_slide(theta, 0.4, dt=0.01, alpha=0.1)
+    assert slide_on_barrier_floor(theta, 0.4) == pytest.approx(expected, rel=0.01)
 
 
 @pytest.fixture(scope="module")
