@@ -134,6 +134,21 @@ def test_identification_recovers_a_known_actuation():
     )
 
 
+def test_an_inverse_step_leaves_the_cables_to_the_inverse_model():
+    """In ``step_inverse`` only the base ramps toward the last ``actuate`` command, at its
+    rate; the cables move only as the inverse model says. A model that keeps the held
+    strokes leaves them at 0 however far the command asks them to go."""
+    robot = CableRobot(trunk_design(), NO_CUBE)
+    command = np.zeros(9)
+    command[1], command[4], command[-1] = 0.02, 0.01, -0.02  # long +z, short +y, base (m)
+    robot.actuate(command)
+    for _ in range(3):
+        robot.step_inverse(lambda problem: problem.commanded)
+    np.testing.assert_array_equal(robot.strokes, 0.0)
+    base_rate = trunk_design().base.rate  # m/s
+    assert robot.actuation[-1] == pytest.approx(-3 * base_rate * robot.dt, rel=1e-12)
+
+
 def test_pneumatic_identification_recovers_known_volumes_and_holds_the_window():
     """The Multigait FEM inflating three cavities at half their rate; the inverse model
     (the converged step's sensitivity to its volumes), given the skeleton points that

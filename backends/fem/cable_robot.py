@@ -327,7 +327,15 @@ class CableRobot:
 
     def _substep(self, inverse: Callable | None = None) -> None:
         h = self.dt
-        self._commanded = self._ramp.ramp(self._commanded, self._target, 1, h)[0]
+        ramped = self._ramp.ramp(self._commanded, self._target, 1, h)[0]
+        if inverse is None:
+            self._commanded = ramped
+        else:
+            # Only the base ramps: the cables keep their held strokes until the inverse
+            # model sets them. Ramping them too toward the last actuate()'s strokes would
+            # jerk every cable toward open-loop strokes at each new command, and the tip
+            # with them.
+            self._commanded[-1] = ramped[-1]
         offset = self._commanded[-1] * np.asarray(self.design.base.axis, dtype=float)
         self.fem.set_fixed_positions(self._base_rest + offset)
         system = self.fem.begin_step()
