@@ -130,6 +130,23 @@ def test_the_suite_runs_end_to_end_into_a_table_and_a_plot(finished):
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
 
 
+def test_the_wall_times_name_each_records_commit(finished):
+    """A suite resumed across code changes holds records of several commits: each row of
+    the wall-time table names its own."""
+    from softproxy_bench.bench import leaderboard
+
+    records = [json.loads(p.read_text()) for p in sorted((finished / "runs").glob("*.json"))]
+    run_ids = [run.run_id for run in TINY.runs()]
+    first_run = next(i for i, r in enumerate(records) if r["run_id"] == run_ids[0])
+    others = {r["commit"][:10] for r in records if r["run_id"] in run_ids[1:]}
+    records[first_run] = dict(records[first_run], commit="0123456789" + "a" * 30)
+    walls = leaderboard.markdown(records).split("Wall times")[1].split("\n\n")[1]
+    commits = [row.split("|")[-2].strip() for row in walls.splitlines()[2:]]
+    assert len(commits) == len(run_ids)
+    assert commits.count("0123456789") == 1
+    assert set(commits) - {"0123456789"} == others
+
+
 def test_the_measurements_give_the_speed_table_and_the_shipped_calibration_errors(finished):
     from softproxy_bench import registry
     from softproxy_bench.params import load_params_file

@@ -132,7 +132,7 @@ def _median(values: list[float]) -> float:
 
 def _walls(records: list[dict[str, Any]]) -> list[str]:
     header = ["variant", "agent", "seed", "train (s)", "proxy evaluation (s)"]
-    header += ["FEM transfer (s)", "FEM RTF", "run (s)"]
+    header += ["FEM transfer (s)", "FEM RTF", "run (s)", "commit"]
     rows = []
     for record in records:
         config, walls, fem = record["config"], record["stage_wall_s"], record["metrics"]["fem"]
@@ -147,6 +147,7 @@ def _walls(records: list[dict[str, Any]]) -> list[str]:
                 f"{walls['transfer']:.1f}",
                 f"{rtf:.3f}",
                 f"{record['wall_time_s']:.1f}",
+                record["commit"][:10],
             ]
         )
     return _table(header, rows)
@@ -329,8 +330,9 @@ def markdown(records: list[dict[str, Any]]) -> str:
 
 
 def _machine(records: list[dict[str, Any]]) -> str:
+    # Each row names its own commit: a suite resumed across code changes spans several.
     machine = records[0]["machine"]
-    return f"{machine['platform']}, {machine['cpu_count']} CPUs, commit {records[0]['commit'][:10]}"
+    return f"{machine['platform']}, {machine['cpu_count']} CPUs"
 
 
 def plot(records: list[dict[str, Any]], path: str | Path) -> Path:
