@@ -80,9 +80,8 @@ class TrunkPush:
     max_step = 0.004  # m past contact per env step while pushing
     gain = 0.8  # fraction of the remaining distance asked per push step
     #: rad, limit of the push direction from +x. Without it, a cube pushed past the goal's
-    #: z turns u toward −z and the tip swings across the cube, flinging it. Success on the
-    #: held-out goals 62 % → 92 % at 0.15 rad (seeds 1000–1099: 0.1 rad 79 %, 0.15 rad 95 %,
-    #: 0.2 rad 90 %).
+    #: z turns u toward −z and the tip swings across the cube, flinging it; the value was
+    #: chosen on seeds 1000–1099, apart from the held-out goals (``leaderboards/trunk_ppo.md``).
     max_angle: float | None = 0.15
 
     def __init__(self, env: gym.Env) -> None:

@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene
 
-__all__ = ["Backend", "Fidelity", "Simulation", "SimulationDiverged", "check_time_step"]
+__all__ = [
+    "Backend",
+    "Fidelity",
+    "Simulation",
+    "SimulationDiverged",
+    "check_time_step",
+    "override_attribute",
+]
 
 Fidelity = Literal["proxy", "fem"]
 
@@ -27,6 +35,22 @@ def check_time_step(dt: float, max_dt: float, limit: str) -> None:
         raise ValueError(
             f"dt = {dt} s exceeds this model's largest time step, {max_dt:.4g} s: {limit}"
         )
+
+
+def override_attribute(obj: Any, name: str, value: Any) -> Callable[[], None]:
+    """Set an instance attribute over its class's (a tap's wrapper of a method); return
+    what restores the instance as it was."""
+    own = vars(obj)
+    had, old = name in own, own.get(name)
+    setattr(obj, name, value)
+
+    def restore() -> None:
+        if had:
+            setattr(obj, name, old)
+        else:
+            delattr(obj, name)
+
+    return restore
 
 
 @runtime_checkable
@@ -50,6 +74,12 @@ class Simulation(Protocol):
 
     ``actuate`` sets the target, clipped to those ranges; ``step`` moves the commanded
     values toward it at those rate limits (:class:`~softproxy_bench.ramp.CommandRamp`).
+
+    A backend may also offer ``tap_physics_steps(fire) -> untap``: until ``untap()``, call
+    ``fire(t)`` after every physics step inside ``step(n)``, with the simulation showing its
+    state at sim time ``t`` (s), and change nothing else. Recordings use it to log frames
+    between the backend's own steps (:func:`~softproxy_bench.viz.substep_tap`); without it
+    they log once per call.
     """
 
     design: RobotDesign

@@ -24,7 +24,6 @@ unrecorded one. :class:`RecordEpisode` wraps an env to record its first episode 
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -47,8 +46,6 @@ _FLOOR_COLOUR = (200, 200, 200)
 _OBJECT_COLOUR = (200, 60, 60)
 #: Floor quad half size as a multiple of the robot's largest extent at the first frame.
 _FLOOR_SCALE = 4.0
-
-Untap = Callable[[], None]
 
 
 def up_axis(scene: Scene) -> np.ndarray | None:
@@ -105,121 +102,18 @@ def step_scalars(info: dict[str, Any], reward: float) -> dict[str, float]:
     return scalars
 
 
-# Substep taps ---------------------------------------------------------------------------
-# A backend's step(n) is not step(1) n times (the command ramps are computed per call), so
-# a recording must not split the call: each tap reads the state where the backend itself
-# passes from one physics step to the next, and writes nothing.
-
-
-def _patch(obj: Any, name: str, value: Any) -> Untap:
-    """Set an instance attribute over the class's; return what restores it."""
-    own = vars(obj)
-    had, old = name in own, own.get(name)
-    setattr(obj, name, value)
-
-    def restore() -> None:
-        if had:
-            setattr(obj, name, old)
-        else:
-            delattr(obj, name)
-
-    return restore
-
-
-def _tap_mujoco(sim: Any, fire: Callable[[float], None]) -> Untap:
-    """MuJoCo calls its control callback once per ``mj_step``, after the positions are
-    computed: there the whole state is the one at ``data.time``. Installed only for the
-    duration of this simulation's ``step`` (the callback is global)."""
-    import mujoco
-
-    step = sim.step
-
-    def tapped(n: int = 1) -> None:
-        previous = mujoco.get_mjcb_control()
-
-        def control(model: Any, data: Any) -> None:
-            if previous is not None:
-                previous(model, data)
-            if data is sim.data:
-                fire(float(data.time))
-
-        mujoco.set_mjcb_control(control)
-        try:
-            step(n)
-        finally:
-            mujoco.set_mjcb_control(previous)
-
-    return _patch(sim, "step", tapped)
-
-
-def _tap_pybullet(sim: Any, fire: Callable[[float], None]) -> Untap:
-    """The pybullet proxy takes ``settings.substeps`` engine steps per physics step and
-    advances its clock after them: the state after the last one is at ``time + dt``."""
-    step, substep = sim.step, sim._substep
-    per, count = sim.settings.substeps, 0
-
-    def tapped_step(n: int = 1) -> None:
-        nonlocal count
-        count = 0
-        step(n)
-
-    def tapped_substep(drive: np.ndarray) -> None:
-        nonlocal count
-        substep(drive)
-        count += 1
-        if count % per == 0:
-            fire(sim.time + sim.dt)
-
-    untap_step = _patch(sim, "step", tapped_step)
-    untap_substep = _patch(sim, "_substep", tapped_substep)
-
-    def untap() -> None:
-        untap_substep()
-        untap_step()
-
-    return untap
-
-
-def _tap_fem(sim: Any, fire: Callable[[float], None]) -> Untap:
-    """The FEM models' ``step(n)`` and ``step_inverse`` run ``_substep`` once per physics
-    step and advance their clock in it."""
-    substep = sim._substep
-
-    def tapped(*args: Any, **kwargs: Any) -> None:
-        substep(*args, **kwargs)
-        fire(sim.time)
-
-    return _patch(sim, "_substep", tapped)
-
-
-#: (module, class, tap) of each backend the taps know.
-_TAPS = (
-    ("softproxy_bench.backends.mujoco.simulation", "MujocoProxy", _tap_mujoco),
-    ("softproxy_bench.backends.pybullet.simulation", "PybulletProxy", _tap_pybullet),
-    ("softproxy_bench.backends.fem.cable_robot", "CableRobot", _tap_fem),
-    ("softproxy_bench.backends.fem.pneumatic_robot", "PneumaticRobot", _tap_fem),
-)
-
-
-def _tap_for(sim: Simulation) -> Callable[[Any, Callable[[float], None]], Untap] | None:
-    """The tap that fits the simulation's backend, or None for one it does not know."""
-    for module, name, tap in _TAPS:
-        # Only a loaded module's class can have built ``sim``: no backend is imported here
-        # (the FEM's import alone takes a second).
-        loaded = sys.modules.get(module)
-        if loaded is not None and isinstance(sim, getattr(loaded, name)):
-            return tap
-    return None
-
-
 @contextmanager
 def substep_tap(sim: Simulation, on_step: Callable[[float], None]) -> Iterator[bool]:
     """While open, call ``on_step(t)`` at every physics step inside ``sim.step(n)`` with the
     simulation showing its state at sim time ``t`` (s); the dynamics are unchanged.
 
-    Yields False (and calls nothing) for a backend it cannot tap.
+    A backend's ``step(n)`` is not ``step(1)`` n times (the command ramps are computed per
+    call), so a recording must not split the call: the backend's own
+    ``tap_physics_steps`` (:class:`~softproxy_bench.simulation.Simulation`) reads the
+    state where it passes from one physics step to the next. Yields False (and calls
+    nothing) for a backend without one.
     """
-    tap = _tap_for(sim)
+    tap = getattr(sim, "tap_physics_steps", None)
     if tap is None:
         yield False
         return
@@ -232,7 +126,7 @@ def substep_tap(sim: Simulation, on_step: Callable[[float], None]) -> Iterator[b
         on_step(t)
         dropped()
 
-    untap = tap(sim, fire)
+    untap = tap(fire)
     try:
         yield True
     finally:

@@ -47,19 +47,28 @@ class WalkForward(Task):
     cavity curls that leg down. A gait of such inflations makes it walk.
 
     ## Action Space
-    ``Box(-1, 1, (3,))`` over the symmetric groups (centre, front pair, rear pair), or
-    with ``symmetric=False`` ``Box(-1, 1, (5,))`` over (centre, front left, front right,
-    rear left, rear right). With ``all_or_nothing`` (the default, as the paper learned
-    it) a group is fully on when its value is > 0 and off otherwise; without it the level
-    is (a + 1)/2. The level ℓ ∈ [0, 1] sets, on the FEM, the target volume growth
-    ℓ · V_max of the group's cavities (2.0e-6 m³ centre, 1.5e-6 m³ legs) and, on the proxy,
-    the target pre-curvature ℓ · κ_max (toward −z) of the group's beams. Targets are
-    reached at the rate limits (full range in 0.3 s).
+    ``Box(-1, 1, (3,))``, or ``Box(-1, 1, (5,))`` with ``symmetric=False``:
+
+    | index (symmetric) | index (``symmetric=False``) | group |
+    |---|---|---|
+    | 0 | 0 | the centre cavity (the spine) |
+    | 1 | 1, 2 | the front legs (left, right) |
+    | 2 | 3, 4 | the rear legs (left, right) |
+
+    With ``all_or_nothing`` (the default, as the paper learned it) a group is fully on when
+    its value is > 0 and off otherwise; without it the level is (a + 1)/2. The level
+    ℓ ∈ [0, 1] sets, on the FEM, the target volume growth ℓ · V_max of the group's cavities
+    (2.0e-6 m³ centre, 1.5e-6 m³ legs) and, on the proxy, the target pre-curvature
+    ℓ · κ_max (toward −z) of the group's beams. Targets are reached at the rate limits (full
+    range in 0.3 s).
 
     ## Observation Space
-    ``Box(-10, 10, (63,), float32)``: the 20 skeleton state points relative to their
-    centroid (the body centre) (60, m), then the centre's velocity over the last env step
-    (3, m/s; zero after reset).
+    ``Box(-10, 10, (63,), float32)``; the state points' centroid is the body centre:
+
+    | index | observation | unit |
+    |---|---|---|
+    | 0–59 | 20 state points (the design's order), (x, y, z) each, from their centroid | m |
+    | 60–62 | the centre's velocity over the last env step (zero after reset) | m/s |
 
     ## Rewards
     ``reward_forward``: the robot's mass centre's (its barycentre's) displacement along +x

@@ -81,16 +81,34 @@ class CubePush(Task):
     The trunk must push the cube's centre to a goal on the floor (x–z plane).
 
     ## Action Space
-    Proxy: ``Box(-1, 1, (5,))`` — target pre-curvature ``a·κ_max`` of (base half toward +y,
-    base half toward +z, tip half toward +y, tip half toward +z), then the base position
-    ``low + (a + 1)/2 · (high − low)``. FEM: ``Box(-1, 1, (9,))`` — the 8 cable strokes
-    ``(a + 1)/2 · stroke_max`` (long +y, +z, −y, −z, then short), then the base. The
-    commands' layout, ranges and rate limits: :class:`~softproxy_bench.simulation.Simulation`;
-    actions outside [-1, 1] are clipped.
+    Proxy: ``Box(-1, 1, (5,))``; FEM: ``Box(-1, 1, (9,))``. Actions outside [-1, 1] are
+    clipped; each maps to a target that the command ramps toward at its rate
+    (:class:`~softproxy_bench.simulation.Simulation`).
+
+    | index (proxy) | target | unit |
+    |---|---|---|
+    | 0 | base half's pre-curvature toward +y, ``a·κ_max`` | 1/m |
+    | 1 | base half's pre-curvature toward +z | 1/m |
+    | 2 | tip half's pre-curvature toward +y | 1/m |
+    | 3 | tip half's pre-curvature toward +z | 1/m |
+    | 4 | base position along x, ``low + (a + 1)/2 · (high − low)`` in [−0.2, 0] | m |
+
+    The long cables end at x = 0.184 m, the short ones at 0.091 m.
+
+    | index (FEM) | target | unit |
+    |---|---|---|
+    | 0–3 | long cables' strokes, sides +y, +z, −y, −z, ``(a + 1)/2 · stroke_max`` | m |
+    | 4–7 | short cables' strokes, same sides | m |
+    | 8 | base position along x, as the proxy's index 4 | m |
 
     ## Observation Space
-    ``Box(-10, 10, (53,), float32)``: 16 skeleton state points spread uniformly along the
-    neutral fibre (48, m), the cube centre (3, m), the goal (x, z) (2, m).
+    ``Box(-10, 10, (53,), float32)``, in m:
+
+    | index | observation |
+    |---|---|
+    | 0–47 | 16 state points spread uniformly along the neutral fibre, base to tip, (x, y, z) each |
+    | 48–50 | the cube's centre (x, y, z) |
+    | 51–52 | the goal (x, z) on the floor |
 
     ## Rewards
     Zero-based, so that ending an episode early by success is never a loss. With d the

@@ -106,7 +106,7 @@ def test_divergence_is_reported_never_nan():
         sim.step(1)
 
 
-def test_params_are_a_keyword():
+def test_engine_settings_are_a_keyword():
     settings = PybulletSettings(solver_iterations=5, contact_armature=0.0)
     sim = PybulletProxy(trunk_design(), WEIGHTLESS, 0.02, settings=settings)
     assert sim.settings == settings and sim.dt == 0.02 and sim._shadow == -1

@@ -247,12 +247,14 @@ def test_with_fem_refuses_a_fem_id(capsys):
 
 def test_an_untapped_backend_is_recorded_once_per_env_step(tmp_path):
     class Foreign:
-        """A third party's simulation: the tap does not know its class."""
+        """A third party's simulation that offers no ``tap_physics_steps``."""
 
         def __init__(self, sim) -> None:
             self._sim = sim
 
         def __getattr__(self, name: str):
+            if name == "tap_physics_steps":
+                raise AttributeError(name)
             return getattr(self._sim, name)
 
     env = gym.make("Trunk-Proxy-v0")

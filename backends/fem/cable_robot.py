@@ -24,13 +24,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene, TaperedCylinderBody
 from softproxy_bench.inverse import InverseProblem
 from softproxy_bench.ramp import CommandRamp
-from softproxy_bench.simulation import SimulationDiverged, check_time_step
+from softproxy_bench.simulation import SimulationDiverged, check_time_step, override_attribute
 
 from .cables import EmbeddedCable
 from .embedding import design_embeddings
@@ -66,10 +67,10 @@ class CableRobot:
         design: the robot; ``design.body`` gives the meshed geometry.
         scene: floor, objects, gravity.
         dt: time step, s, at most :meth:`time_step_limit` (0.15 s on the Trunk).
-        resolution, aspect: mesh parameters of :meth:`TetMesh.tapered_cylinder`. The
-            default (2, 1.0) gives the Trunk 912 nodes; near-cubic tets bend far better
-            than the mesher's elongated default (3, 3.0), 888 nodes: static tip sag
-            5.29 mm against 4.27 mm, the finest mesh tried (11.9 k nodes) 6.27 mm.
+        resolution, aspect: mesh parameters of :meth:`TetMesh.tapered_cylinder`; the
+            default (2, 1.0) makes near-cubic tets, which bend far better than the
+            mesher's elongated default (3, 3.0) at the same node count
+            (``docs/numerics.md``).
         solver: linear solver name, None for the default.
         rayleigh: (α 1/s, β s) Rayleigh damping.
         contact_margin: distance below which a contact candidate is kept, m.
@@ -77,11 +78,9 @@ class CableRobot:
         passes: constraint linearizations per step; the second re-linearizes at the
             state the first pass's impulses reach and solves for the correction.
         max_rotation_drift: rad; the step matrix is refactored once an element has
-            turned this far since the last factorization (:class:`FEMSimulation`).
-            0.005 (0.3°), measured on the benchmark's 6 s push at dt 0.01: one
-            factorization every ~20 steps, RTF 0.54 → 0.96 on a loaded machine; skeleton
-            points within 0.16 mm of refactoring every step, against 0.52 mm between
-            dt = 0.01 and 0.005 s (the time step's own error); 0.02 rad gave 0.96 mm.
+            turned this far since the last factorization (:class:`FEMSimulation`); the
+            default keeps the error it adds below the time step's own
+            (``docs/numerics.md``).
     """
 
     fidelity = "fem"
@@ -404,6 +403,18 @@ class CableRobot:
         if name not in self.bodies:
             raise KeyError(f"no object {name!r}; objects: {sorted(self.bodies)}")
         return self.bodies[name]
+
+    def tap_physics_steps(self, fire: Callable[[float], None]) -> Callable[[], None]:
+        """Call ``fire(t)`` after every physics step inside :meth:`step` and
+        :meth:`step_inverse` (:class:`~softproxy_bench.simulation.Simulation`): both run
+        ``_substep`` once per physics step, which advances the clock."""
+        substep = self._substep
+
+        def tapped(*args: Any, **kwargs: Any) -> None:
+            substep(*args, **kwargs)
+            fire(self.time)
+
+        return override_attribute(self, "_substep", tapped)
 
     def close(self) -> None:
         """Nothing to release: numpy and scipy objects are freed with the object."""

@@ -200,9 +200,8 @@ class Pardiso:
             self._call(11, np.zeros((n, 1)))
             # With iparm(1) = 0 the analysis fills in PARDISO's defaults, so this must come
             # after it. No iterative refinement (iparm 8 = 0, no perturbed pivots in an SPD
-            # matrix): the factorization alone solves the Trunk's system to 5e-12
-            # relative, and refinement made a solve 3–6× slower (measured: 0.86 → 0.31 ms
-            # for one right-hand side, 9.0 → 1.5 ms for 17).
+            # matrix): the factorization alone is accurate to round-off, and refinement
+            # made a solve several times slower (docs/numerics.md).
             self._solver.set_iparm(8, 0)
         self._upper.data[:] = A.data[self._upper_entries]
         self._call(22, np.zeros((A.shape[0], 1)))

@@ -15,7 +15,7 @@ solved is the exact one, with no penalty stiffness:
 
 Projected Gauss–Seidel sweeps the blocks (a unilateral row, or a contact's normal then its
 tangent pair) until the largest violation of these conditions, measured in metres of row
-value, is below ``tol`` — the method and its tolerance the issue asks to state. Impulses
+value, is below ``tol`` (m). Impulses
 are warm-started from the previous step's by contact identity. Contact sets here are
 small (tens of rows), so W is dense.
 """

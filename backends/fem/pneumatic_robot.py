@@ -42,13 +42,14 @@ impulses, which nodes touch), :attr:`contact_impulses` (N·s), :attr:`newton_ite
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
 from softproxy_bench.inverse import InverseProblem
 from softproxy_bench.ramp import CommandRamp
-from softproxy_bench.simulation import SimulationDiverged, check_time_step
+from softproxy_bench.simulation import SimulationDiverged, check_time_step, override_attribute
 
 from .cavity import CavitySurface
 from .embedding import design_embeddings
@@ -447,6 +448,18 @@ class PneumaticRobot:
 
     def set_object_pose(self, name: str, pose: np.ndarray) -> None:
         raise KeyError(f"no object {name!r}: the {self.design.name} scene has no objects")
+
+    def tap_physics_steps(self, fire: Callable[[float], None]) -> Callable[[], None]:
+        """Call ``fire(t)`` after every physics step inside :meth:`step` and
+        :meth:`step_inverse` (:class:`~softproxy_bench.simulation.Simulation`): both run
+        ``_substep`` once per physics step, which advances the clock."""
+        substep = self._substep
+
+        def tapped(*args: Any, **kwargs: Any) -> None:
+            substep(*args, **kwargs)
+            fire(self.time)
+
+        return override_attribute(self, "_substep", tapped)
 
     def close(self) -> None:
         """Nothing to release: numpy and scipy objects are freed with the object."""

@@ -35,13 +35,15 @@ Model (built by :func:`build_spec` from a :class:`~softproxy_bench.design.RobotD
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from softproxy_bench.design import Beam, BendingDoF, RobotDesign, Scene
 from softproxy_bench.hinges import DAMPING_STEP_LIMIT, damping_step_limit, segment_hinges
-from softproxy_bench.simulation import SimulationDiverged, check_time_step
+from softproxy_bench.simulation import SimulationDiverged, check_time_step, override_attribute
 from softproxy_bench.skeleton import Skeleton, SkinnedProxy, hinge_order
 
 __all__ = ["MujocoProxy", "build_spec"]
@@ -515,6 +517,31 @@ class MujocoProxy(SkinnedProxy):
         if name not in self._objects:
             raise KeyError(f"no object {name!r}; objects: {sorted(self._objects)}")
         return self._objects[name]
+
+    def tap_physics_steps(self, fire: Callable[[float], None]) -> Callable[[], None]:
+        """Call ``fire(t)`` after every ``mj_step`` inside :meth:`step`
+        (:class:`~softproxy_bench.simulation.Simulation`): MuJoCo calls its control
+        callback once per ``mj_step``, after the positions are computed, where the whole
+        state is the one at ``data.time``. The callback is global, so it is installed only
+        for the duration of this simulation's ``step``."""
+        step = self.step
+
+        def tapped(n: int = 1) -> None:
+            previous = mujoco.get_mjcb_control()
+
+            def control(model: Any, data: Any) -> None:
+                if previous is not None:
+                    previous(model, data)
+                if data is self.data:
+                    fire(float(data.time))
+
+            mujoco.set_mjcb_control(control)
+            try:
+                step(n)
+            finally:
+                mujoco.set_mjcb_control(previous)
+
+        return override_attribute(self, "step", tapped)
 
     def close(self) -> None:
         """Nothing to release: MuJoCo's model and data are freed with the object."""

@@ -69,6 +69,7 @@ import itertools
 import math
 import os
 import tempfile
+from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg import solve_triangular as _solve_triangular
@@ -95,7 +96,7 @@ from softproxy_bench.backends.pybullet.builder import SOLVER_RESIDUAL as SOLVER_
 
 from softproxy_bench.design import RobotDesign, Scene
 from softproxy_bench.hinges import DAMPING_STEP_LIMIT, damping_step_limit
-from softproxy_bench.simulation import SimulationDiverged, check_time_step
+from softproxy_bench.simulation import SimulationDiverged, check_time_step, override_attribute
 from softproxy_bench.skeleton import SkinnedProxy, orthonormal_frame
 from softproxy_bench.vectors import cross
 
@@ -588,6 +589,35 @@ class PybulletProxy(SkinnedProxy):
         if name not in self._model.objects:
             raise KeyError(f"no object {name!r}; objects: {sorted(self._model.objects)}")
         return self._model.objects[name]
+
+    def tap_physics_steps(self, fire: Callable[[float], None]) -> Callable[[], None]:
+        """Call ``fire(t)`` after every physics step inside :meth:`step`
+        (:class:`~softproxy_bench.simulation.Simulation`): the proxy takes
+        ``settings.substeps`` engine steps per physics step and advances its clock after
+        them, so the state after the last one is at ``time + dt``."""
+        step, substep = self.step, self._substep
+        per, count = self.settings.substeps, 0
+
+        def tapped_step(n: int = 1) -> None:
+            nonlocal count
+            count = 0
+            step(n)
+
+        def tapped_substep(drive: np.ndarray) -> None:
+            nonlocal count
+            substep(drive)
+            count += 1
+            if count % per == 0:
+                fire(self.time + self.dt)
+
+        untap_step = override_attribute(self, "step", tapped_step)
+        untap_substep = override_attribute(self, "_substep", tapped_substep)
+
+        def untap() -> None:
+            untap_substep()
+            untap_step()
+
+        return untap
 
     def close(self) -> None:
         """Disconnect the physics clients (idempotent); every later call that needs them
