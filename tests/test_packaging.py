@@ -1,11 +1,11 @@
 """The wheel carries the package data, and an install of it loads that data by itself.
 
 A wheel is built from a copy of the checkout (the files git would check out, so that the
-build writes no ``build/`` or egg-info into the repository) and must hold every file git
-tracks under ``tasks/params/`` and ``agents/policies/`` and the LICENSE. Installed with
-``pip install --target`` and imported from outside the repository, the package must find
-its calibrated parameters, the FEM references they were fitted to and its shipped
-policies through its own loaders, in the install, not in the checkout.
+build writes no ``build/`` or egg-info into the repository) and must hold every module and
+every file git tracks under ``tasks/params/`` and ``agents/policies/``, and the LICENSE.
+Installed with ``pip install --target`` and imported from outside the repository, the
+package must find its calibrated parameters, the FEM references they were fitted to and
+its shipped policies through its own loaders, in the install, not in the checkout.
 """
 
 from __future__ import annotations
@@ -23,6 +23,13 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = {
     "tasks/params": "softproxy_bench/tasks/params",
     "agents/policies": "softproxy_bench/agents/policies",
+}
+# Code: folder in the repository -> package folder in the wheel (pyproject's package-dir).
+CODE = {
+    "softproxy_bench": "softproxy_bench",
+    "backends": "softproxy_bench/backends",
+    "tasks": "softproxy_bench/tasks",
+    "agents": "softproxy_bench/agents",
 }
 # Left out of a copy made without git: what .gitignore keeps out of a checkout.
 IGNORED = (".git", ".venv", "build", "dist", "out", "runs", "*.egg-info", "__pycache__", ".*_cache")
@@ -124,6 +131,11 @@ def test_the_wheel_ships_the_package_data_and_an_install_loads_it(tmp_path):
         assert files, f"nothing tracked under {folder}"
         missing = [name for name in files if f"{packaged}/{name}" not in names]
         assert not missing, f"{wheel.name} lacks {folder}/: {missing}"
+    # Every module, a subpackage's too: pyproject lists its packages by hand.
+    for folder, packaged in CODE.items():
+        modules = [name for name in _data_files(folder) if name.endswith(".py")]
+        missing = [name for name in modules if f"{packaged}/{name}" not in names]
+        assert not missing, f"{wheel.name} lacks modules of {folder}/: {missing}"
     dist_info = next(name.split("/")[0] for name in names if ".dist-info/" in name)
     assert any(name.startswith(f"{dist_info}/") and name.endswith("/LICENSE") for name in names), (
         f"{wheel.name} has no LICENSE in {dist_info}"
