@@ -36,13 +36,13 @@ when its last step moves no DOF by more than ``xtol`` (m, over the step h). More
 ``max_iter`` factorizations raise :class:`ContactNotConverged`. No penalty stiffness sets
 the answer: its tolerances are ``dhat`` (m) and ``eps_v`` (m/s).
 
-Why not the alternatives (measured on the Multigait, 3 070 nodes, 522 on the floor): PGS in
-constraint space needs W = H A⁻¹ Hᵀ, 1 566 back-substitutions per step (1.2 s); ADMM on
-the node velocities missed 1e-7 m after 3 000 iterations on the first inflation step (one
-ρ per node cannot match the 5 MPa bottom layer and the soft body's modes); the exact
-stick/slide active set (the unsmoothed Coulomb cone) kept 10–40 nodes switching between
-sticking and sliding without settling; an exact active set for the normal with this
-friction cycled between releasing and taking in nodes on fast inflations (dt = 0.03 s).
+Why not the alternatives (``docs/numerics.md`` gives what was measured): PGS in
+constraint space needs W = H A⁻¹ Hᵀ, one back-substitution per contact row and step, for
+the hundreds of nodes a walker has on the floor; ADMM on the node velocities does not
+converge (one ρ per node cannot match the stiff bottom layer and the soft body's modes);
+the exact stick/slide active set (the unsmoothed Coulomb cone) keeps nodes switching
+between sticking and sliding without settling; an exact active set for the normal with
+this friction cycles between releasing and taking in nodes on fast inflations.
 
 Units: m, s, kg, N, Pa.
 """
@@ -50,6 +50,7 @@ Units: m, s, kg, N, Pa.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -136,17 +137,14 @@ class FloorContact:
         dhat: the barrier's gap, m.
         xtol: Newton stops when its step moves no DOF by more than this over h, m.
         max_iter: cap on factorizations per step.
-        barrier_stiffness: κ as a fraction of the body's stiffness (module docstring). At
-            0.1 rather than 1 the Newton steps are cut less while legs land and lift (a
-            gait cycle at resolution 1: 2.23 instead of 2.66 factorizations per step, the
-            walk 0.04 % apart); nodes then rest up to 0.7 µm deep in the 10 µm gap.
+        barrier_stiffness: κ as a fraction of the body's stiffness (module docstring);
+            below 1 the Newton steps are cut less while legs land and lift, and nodes
+            rest slightly deeper in the gap (``docs/numerics.md``).
         chord_tol: after a full Newton step that moved no DOF by more than this over h (m),
-            steps of at most this size may reuse its factorization (chord steps). At 10 µm
-            rather than 1 µm the step after a typical first Newton step already reuses it
-            (a gait cycle at resolution 1, dt 0.01 s: 2.23 → 1.62 factorizations per step).
+            steps of at most this size may reuse its factorization (chord steps).
         max_chord: cap on chord steps in a row; 0 turns them off (pure Newton). A chord
-            step (a back-substitution and a gradient, ~2.5 ms at resolution 1) costs a
-            tenth of a factorization and its solve (~24 ms): 8 before a new factorization.
+            step (a back-substitution and a gradient) costs a fraction of a
+            factorization and its solve.
         lag_rounds: solves again, at most, while the friction bound of a node that just
             touched (no lagged normal impulse) still moves by more than ``lag_tol`` of the
             largest such bound: that bound is then the step's own μ λ_z, not zero.
@@ -262,72 +260,137 @@ class FloorContact:
             start: (N, 3) Δv, m/s, the Newton iteration starts from (a repeated solve's:
                 the last solve's, or the FEM's iterate); None: zero.
         """
-        c = np.asarray(candidates, dtype=np.int64)
-        n3 = 3 * self.n_nodes
+        step = _FloorStep(
+            self, A, b, positions, velocities, h, candidates, gradients, volume_errors, start
+        )
+        step.solve_lagged()
+        return step.result()
+
+
+class _Terms(NamedTuple):
+    """The Newton step's terms at the current Δv (:meth:`_FloorStep.gradient_terms`)."""
+
+    d: np.ndarray  # (C,) end-of-step heights above the floor lowered by d̂, m
+    rhs: np.ndarray  # (3N,) −∂E/∂Δv, N·s
+    b2: np.ndarray  # (C,) the barrier's b''(d)
+    hessian: np.ndarray  # (C, 2, 2) friction's Hessian blocks, kg
+
+
+class _FloorStep:
+    """One :meth:`FloorContact.solve`: the step's problem on the candidates and cavities, and
+    its iterate ``dv`` (3N,) m/s, with the pressures (K,) Pa, the factorizations used and
+    the Schur part of the factorization in use (arguments as there)."""
+
+    def __init__(
+        self,
+        floor: FloorContact,
+        A: sp.csr_array,
+        b: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        h: float,
+        candidates: np.ndarray,
+        gradients,
+        volume_errors: np.ndarray | None,
+        start: np.ndarray | None,
+    ) -> None:
+        self.floor, self.A, self.b, self.h = floor, A, b, h
+        self.dhat, self.eps_v, self.kappa = floor.dhat, floor.eps_v, floor.kappa
+        c = self.c = np.asarray(candidates, dtype=np.int64)
+        n3 = 3 * floor.n_nodes
         q = positions + h * velocities
-        zdof, tdof = 3 * c + 2, 3 * c[:, None] + np.arange(2)
-        rows_t = tdof.ravel()
+        self.zdof, self.tdof = 3 * c + 2, 3 * c[:, None] + np.arange(2)
+        self.rows_t = self.tdof.ravel()
+        self.vt0 = velocities[c, :2]  # (C, 2) the candidates' tangential velocities, m/s
         # d = end-of-step height above the floor lowered by d̂.
-        d0 = q[c, 2] - self.height + self.dhat
-        kappa = self.kappa
-        bound = self.mu * self._normal[c]
-        k = len(gradients)
-        G = np.zeros((k, n3))
+        self.d0 = q[c, 2] - floor.height + self.dhat
+        self.bound = floor.mu * floor._normal[c]  # (C,) friction bounds μ λ_z, N·s
+        self.k = k = len(gradients)
+        self.G = np.zeros((k, n3))
         for i, (nodes, grad) in enumerate(gradients):
-            G[i, (3 * nodes[:, None] + np.arange(3)).ravel()] = grad.ravel()
-        errors = np.zeros(k) if volume_errors is None else np.asarray(volume_errors, float)
+            self.G[i, (3 * nodes[:, None] + np.arange(3)).ravel()] = grad.ravel()
+        self.errors = np.zeros(k) if volume_errors is None else np.asarray(volume_errors, float)
+        self.dv = self._start_point(positions, start)
+        self.Y = self.S = None  # A⁻¹Gᵀ and h² G A⁻¹ Gᵀ of the current factorization
+        self.fresh = True  # the Schur part of the factorization in use is still to be made
+        self.pressures = np.zeros(k)
+        self.iterations = 0
+
+    def _start_point(self, positions: np.ndarray, start: np.ndarray | None) -> np.ndarray:
+        """The first Newton iterate Δv (3N,), m/s."""
         # Start from Δv = 0, the body coasting (the last step's Δv took more Newton steps:
         # a gait cycle at resolution 1 cost 52.0 s against 47.7 s), or from the given
         # start of a repeated solve, where every candidate stays above the floor: a node
         # it would take below keeps half its current height instead.
+        n3, h, zdof, d0 = 3 * self.floor.n_nodes, self.h, self.zdof, self.d0
         dv = np.zeros(n3) if start is None else np.array(start, dtype=float).reshape(n3)
-        height = positions[c, 2] - self.height + self.dhat
+        height = positions[self.c, 2] - self.floor.height + self.dhat
         if (height <= 0).any():
             raise ContactNotConverged("floor contact: a node started below the floor")
         low = d0 + h * dv[zdof] <= 0.5 * height
         dv[zdof[low]] = (0.5 * height[low] - d0[low]) / h
+        return dv
 
-        def energy(x: np.ndarray) -> float:
-            d = d0 + h * x[zdof]
-            if (d <= 0).any():
-                return np.inf
-            friction, _, _ = _dissipation(velocities[c, :2] + x[tdof], bound, self.eps_v)
-            return (
-                0.5 * float(x @ (A @ x))
-                - float(b @ x)
-                + kappa * float(_barrier(d, self.dhat)[0].sum())
-                + friction
-            )
+    def energy(self, x: np.ndarray) -> float:
+        """The step's energy E at Δv = x (3N,) m/s, J; inf once a node reaches the floor."""
+        d = self.d0 + self.h * x[self.zdof]
+        if (d <= 0).any():
+            return np.inf
+        friction, _, _ = _dissipation(self.vt0 + x[self.tdof], self.bound, self.eps_v)
+        return (
+            0.5 * float(x @ (self.A @ x))
+            - float(self.b @ x)
+            + self.kappa * float(_barrier(d, self.dhat)[0].sum())
+            + friction
+        )
 
-        C = self._C
-        Y = S = None  # A⁻¹Gᵀ and h² G A⁻¹ Gᵀ of the current factorization (the Schur part)
+    def gradient_terms(self) -> _Terms:
+        """The Newton step's terms at the current Δv."""
+        h, zdof, dv = self.h, self.zdof, self.dv
+        d = self.d0 + h * dv[zdof]
+        _, b1, b2 = _barrier(d, self.dhat)
+        _, friction, hessian = _dissipation(self.vt0 + dv[self.tdof], self.bound, self.eps_v)
+        rhs = self.b - self.A @ dv
+        rhs[self.rows_t] += friction.ravel()
+        rhs[zdof] -= self.kappa * h * b1
+        return _Terms(d, rhs, b2, hessian)
 
-        def newton_step(rhs: np.ndarray, fresh: bool = False) -> tuple[np.ndarray, np.ndarray]:
-            """The step δ and the pressures with the current factorization; ``fresh``: its
-            Schur part is still to be made (one solve with Gᵀ's columns beside ``rhs``:
-            cheaper than two, 3.9 against 1.5 + 3.9 ms at resolution 1)."""
-            nonlocal Y, S
-            if not k:
-                return self.solver.solve(rhs), np.zeros(0)
-            if fresh:
-                solved = self.solver.solve(np.column_stack([rhs, G.T]))
-                delta, Y = solved[:, 0], solved[:, 1:]
-                S = h * h * (G @ Y)
-            else:
-                delta = self.solver.solve(rhs)
-            p = np.linalg.solve(S, errors - h * (G @ (dv + delta)))
-            return delta + h * (Y @ p), p
+    def normal_impulses(self) -> np.ndarray:
+        """(C,) the candidates' normal impulses at the current Δv, N·s."""
+        d = self.d0 + self.h * self.dv[self.zdof]
+        return -self.h * self.kappa * _barrier(d, self.dhat)[1]
 
-        def gradient_terms(dv: np.ndarray):
-            d = d0 + h * dv[zdof]
-            _, b1, b2 = _barrier(d, self.dhat)
-            _, friction, hessian = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
-            rhs = b - A @ dv
-            rhs[rows_t] += friction.ravel()
-            rhs[zdof] -= kappa * h * b1
-            return d, rhs, b2, hessian
+    def newton_step(self, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The step δ (3N,) m/s and the pressures (K,) Pa with the current factorization,
+        making its Schur part first if ``fresh`` (one solve with Gᵀ's columns beside
+        ``rhs``: cheaper than two, 3.9 against 1.5 + 3.9 ms at resolution 1)."""
+        fresh, self.fresh = self.fresh, False
+        solver, G, h = self.floor.solver, self.G, self.h
+        if not self.k:
+            return solver.solve(rhs), np.zeros(0)
+        if fresh:
+            solved = solver.solve(np.column_stack([rhs, G.T]))
+            delta, self.Y = solved[:, 0], solved[:, 1:]
+            self.S = h * h * (G @ self.Y)
+        else:
+            delta = solver.solve(rhs)
+        p = np.linalg.solve(self.S, self.errors - h * (G @ (self.dv + delta)))
+        return delta + h * (self.Y @ p), p
 
-        pressures = np.zeros(k)
+    def factorize(self, terms: _Terms) -> None:
+        """Factorize A plus the contacts' exact Hessian at the current Δv (A's pattern)."""
+        floor, h = self.floor, self.h
+        C = floor._C
+        C.data[:] = self.A.data
+        C.data[floor._blocks[self.c].reshape(-1)] += terms.hessian.reshape(-1)
+        C.data[floor._diagonal[self.zdof]] += self.kappa * h * h * terms.b2
+        floor.solver.factorize(C)
+        floor._factored = True
+        self.fresh = True
+
+    def chord_steps(self, terms: _Terms, last: float) -> tuple[_Terms, float]:
+        """Chord steps from the current Δv while they contract; ``last``: the size of the
+        step before, m. Returns the terms at the new Δv and the last step's size, m."""
         # Chord steps: near the solution the Hessian barely changes, so the factorization
         # already made (this step's last, or the last step's: the contact terms a step
         # apart, and A's change over one step) may finish the step with back-substitutions
@@ -337,88 +400,112 @@ class FloorContact:
         # first that does not falls back to a new factorization. After a typical first
         # Newton step (a few µm) this replaces Newton's second and confirming
         # factorizations.
+        h = self.h
+        for _ in range(self.floor.max_chord):
+            delta, p = self.newton_step(terms.rhs)
+            size = h * np.abs(delta).max()
+            if not size <= 0.5 * last:
+                break
+            trial = self.dv + delta
+            if (self.d0 + h * trial[self.zdof] <= 0.1 * terms.d).any():  # nearing the floor
+                break
+            self.dv, self.pressures, last = trial, p, size
+            if size <= self.floor.xtol:
+                break
+            terms = self.gradient_terms()
+        return terms, last
+
+    def step_length(self, d: np.ndarray, delta: np.ndarray) -> float:
+        """The fraction α ≤ 1 of the Newton step δ (3N,) m/s to take from the current Δv,
+        with ``d`` (C,) m the gaps there."""
+        h, zdof, G, dv, errors = self.h, self.zdof, self.G, self.dv, self.errors
+        # Stay above the floor: at most 90 % of the way to it in one step.
+        down = delta[zdof] < 0
+        alpha = min(1.0, 0.9 * float(np.min(d[down] / (-h * delta[zdof][down]), initial=np.inf)))
+        # On the rows to round-off: scaled by the constraint's own terms too, since
+        # with every cavity held at rest the errors are ~0 and h·G·dv's round-off
+        # alone failed the test, skipping the line search (full Newton steps on the
+        # smoothed friction then cycled on a sliding body).
+        on_rows = not self.k or np.abs(h * (G @ dv) - errors).max() <= 1e-9 * max(
+            np.abs(errors).max(), h * float((np.abs(G) @ np.abs(dv)).max()), 1e-15
+        )
+        if on_rows:  # δ stays on the cavity rows and descends E: backtrack on E
+            e0 = self.energy(dv)
+            slack = 1e-12 * abs(e0)
+            while alpha > 1e-6 and self.energy(dv + alpha * delta) > e0 + slack:
+                alpha *= 0.5
+        return alpha
+
+    def newton_iteration(self, terms: _Terms) -> tuple[float, float]:
+        """One damped Newton iteration from the current Δv (one factorization), which it
+        moves; returns the full step's size, m, and the fraction α of it taken."""
+        floor = self.floor
+        self.iterations += 1
+        if self.iterations > floor.max_iter:
+            raise ContactNotConverged(
+                f"floor contact: Newton not converged after {floor.max_iter} factorizations "
+                f"({len(self.c)} candidates); raise max_iter"
+            )
+        self.factorize(terms)
+        delta, self.pressures = self.newton_step(terms.rhs)
+        if not np.isfinite(delta).all():
+            raise ContactNotConverged("floor contact: non-finite velocities")
+        alpha = self.step_length(terms.d, delta)
+        size = self.h * np.abs(delta).max()
+        if size <= floor.xtol:  # converged, whatever round-off lets E do
+            self.dv = self.dv + delta
+        else:
+            self.dv = self.dv + alpha * delta
+        return size, alpha
+
+    def newton(self) -> None:
+        """Newton's method with chord steps from the current Δv, under the current bounds,
+        until a step moves no DOF by more than ``xtol`` over h."""
+        floor = self.floor
+        chord = floor._factored and floor.max_chord > 0
+        self.fresh = True
+        last = 2.0 * floor.chord_tol  # the size of "the step before": the first may be chord_tol
+        while True:
+            terms = self.gradient_terms()
+            if chord:
+                terms, last = self.chord_steps(terms, last)
+                if last <= floor.xtol:
+                    return
+            size, alpha = self.newton_iteration(terms)
+            if size <= floor.xtol:
+                return
+            chord = alpha == 1.0 and size <= floor.chord_tol and floor.max_chord > 0
+            last = size
+
+    def solve_lagged(self) -> None:
+        """:meth:`newton` under the lagged friction bounds, again while those of the nodes
+        that just touched move (``lag_rounds``, ``lag_tol``)."""
         # A node without a lagged normal impulse (it just touched) has no friction bound
         # yet: its bound is iterated on this step's own normal impulse instead, until it
         # holds within ``lag_tol`` (a block set on an incline from rest otherwise slides
         # freely for a step, and over-slides near the threshold).
-        touched = self._normal[c] == 0.0
-        iterations = 0
-        for lag_round in range(self.lag_rounds + 1):
-            chord = self._factored and self.max_chord > 0
-            fresh = True  # the Schur part of the factorization in use is still to be made
-            last = 2.0 * self.chord_tol  # the size of "the step before": the first may be chord_tol
-            while True:
-                d, rhs, b2, hessian = gradient_terms(dv)
-                if chord:
-                    for _ in range(self.max_chord):
-                        delta, p = newton_step(rhs, fresh)
-                        fresh = False
-                        size = h * np.abs(delta).max()
-                        if not size <= 0.5 * last:
-                            break
-                        trial = dv + delta
-                        if (d0 + h * trial[zdof] <= 0.1 * d).any():  # nearing the floor
-                            break
-                        dv, pressures, last = trial, p, size
-                        if size <= self.xtol:
-                            break
-                        d, rhs, b2, hessian = gradient_terms(dv)
-                    if last <= self.xtol:
-                        break
-                iterations += 1
-                if iterations > self.max_iter:
-                    raise ContactNotConverged(
-                        f"floor contact: Newton not converged after {self.max_iter} factorizations "
-                        f"({len(c)} candidates); raise max_iter"
-                    )
-                C.data[:] = A.data
-                C.data[self._blocks[c].reshape(-1)] += hessian.reshape(-1)
-                C.data[self._diagonal[zdof]] += kappa * h * h * b2
-                self.solver.factorize(C)
-                self._factored = True
-                delta, pressures = newton_step(rhs, fresh=True)
-                fresh = False
-                if not np.isfinite(delta).all():
-                    raise ContactNotConverged("floor contact: non-finite velocities")
-                # Stay above the floor: at most 90 % of the way to it in one step.
-                down = delta[zdof] < 0
-                alpha = min(
-                    1.0, 0.9 * float(np.min(d[down] / (-h * delta[zdof][down]), initial=np.inf))
-                )
-                # On the rows to round-off: scaled by the constraint's own terms too, since
-                # with every cavity held at rest the errors are ~0 and h·G·dv's round-off
-                # alone failed the test, skipping the line search (full Newton steps on the
-                # smoothed friction then cycled on a sliding body).
-                on_rows = not k or np.abs(h * (G @ dv) - errors).max() <= 1e-9 * max(
-                    np.abs(errors).max(), h * float((np.abs(G) @ np.abs(dv)).max()), 1e-15
-                )
-                if on_rows:  # δ stays on the cavity rows and descends E: backtrack on E
-                    e0 = energy(dv)
-                    slack = 1e-12 * abs(e0)
-                    while alpha > 1e-6 and energy(dv + alpha * delta) > e0 + slack:
-                        alpha *= 0.5
-                size = h * np.abs(delta).max()
-                if size <= self.xtol:  # converged, whatever round-off lets E do
-                    dv = dv + delta
-                    break
-                dv = dv + alpha * delta
-                chord = alpha == 1.0 and size <= self.chord_tol and self.max_chord > 0
-                last = size
+        floor = self.floor
+        touched = floor._normal[self.c] == 0.0
+        for lag_round in range(floor.lag_rounds + 1):
+            self.newton()
             if not touched.any():
                 break
-            lam_n = -h * kappa * _barrier(d0 + h * dv[zdof], self.dhat)[1]
-            new = self.mu * lam_n[touched]
-            change = np.abs(new - bound[touched]).max()
-            if lag_round == self.lag_rounds or change <= self.lag_tol * max(new.max(), 1e-300):
+            new = floor.mu * self.normal_impulses()[touched]
+            change = np.abs(new - self.bound[touched]).max()
+            if lag_round == floor.lag_rounds or change <= floor.lag_tol * max(new.max(), 1e-300):
                 break
-            bound[touched] = new
-        d = d0 + h * dv[zdof]
-        lam_n = -h * kappa * _barrier(d, self.dhat)[1]
-        _, friction, _ = _dissipation(velocities[c, :2] + dv[tdof], bound, self.eps_v)
+            self.bound[touched] = new
+
+    def result(self) -> FloorSolve:
+        """The solve at the current Δv."""
+        lam_n = self.normal_impulses()
+        _, friction, _ = _dissipation(self.vt0 + self.dv[self.tdof], self.bound, self.eps_v)
         impulses = np.column_stack([friction, lam_n])
-        active = lam_n > 0
-        normals = np.zeros(self.n_nodes)
-        normals[c] = lam_n
+        normals = np.zeros(self.floor.n_nodes)
+        normals[self.c] = lam_n
+        Y = self.Y
         if Y is None:  # no cavities: newton_step makes Y on every solve with them
-            Y = np.zeros((n3, 0))
-        return FloorSolve(dv.reshape(-1, 3), impulses, active, pressures, iterations, normals, Y)
+            Y = np.zeros((3 * self.floor.n_nodes, 0))
+        return FloorSolve(
+            self.dv.reshape(-1, 3), impulses, lam_n > 0, self.pressures, self.iterations, normals, Y
+        )
