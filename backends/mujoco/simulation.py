@@ -170,10 +170,9 @@ def _add_contact_pairs(
         geom.contype = geom.conaffinity = 0
 
 
-def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
-    """The MuJoCo model of the design's proxy in the scene."""
-    spec = mujoco.MjSpec()
-    spec.modelname = design.name
+def _set_options(spec: mujoco.MjSpec, design: RobotDesign, scene: Scene, dt: float) -> None:
+    """The model's options: time step ``dt`` (s), the scene's gravity (m/s²), the implicit
+    integrator and the contact solver's settings."""
     spec.option.timestep = dt
     spec.option.gravity = scene.gravity
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -185,119 +184,193 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
     if not design.floating:
         # Speculative contacts (module docstring), for a robot anchored at its base only.
         spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SPECULATIVE
-    world = spec.worldbody
-    floor = _add_floor(world, design, scene)
-    capsules: list[mujoco.MjsGeom] = []
-    spheres: list[mujoco.MjsGeom] = []
-    skeleton = Skeleton.from_design(design)
-    root = world
-    if design.base is not None:
-        root = world.add_body(name="base", pos=skeleton.positions[0])
-        root.mass = BASE_MASS
-        root.inertia = [1e-6, 1e-6, 1e-6]
-        root.explicitinertial = True
-        base = root.add_joint(name="base", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=design.base.axis)
-        # The velocity servo is implicit: its h·kv is inertia the contacts must meet (see
-        # the module docstring).
-        base.armature = BASE_KV * dt
 
-    beams = {beam.name: beam for beam in design.beams}
-    index = {beam.name: b for b, beam in enumerate(design.beams)}
+
+def _add_base(
+    world: mujoco.MjsBody, design: RobotDesign, skeleton: Skeleton, dt: float
+) -> mujoco.MjsBody:
+    """The body the robot's root beams hang from: the base plate, sliding along the
+    design's axis from the skeleton's first frame, or ``world`` where there is no base."""
+    if design.base is None:
+        return world
+    root = world.add_body(name="base", pos=skeleton.positions[0])
+    root.mass = BASE_MASS
+    root.inertia = [1e-6, 1e-6, 1e-6]
+    root.explicitinertial = True
+    base = root.add_joint(name="base", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=design.base.axis)
+    # The velocity servo is implicit: its h·kv is inertia the contacts must meet (see
+    # the module docstring).
+    base.armature = BASE_KV * dt
+    return root
+
+
+def _start_rotation(skeleton: Skeleton, b: int) -> np.ndarray:
+    """The rest rotation of beam ``b``'s start frame."""
+    return skeleton.rotations[skeleton.beam_frames[b][0]]
+
+
+def _beam_index(design: RobotDesign) -> dict[str, int]:
+    """Each beam's position in ``design.beams``, by name."""
+    return {beam.name: b for b, beam in enumerate(design.beams)}
+
+
+def _bending_gears(design: RobotDesign, skeleton: Skeleton) -> list[float]:
+    """Per bending DoF, its motor's gear E·I (N·m²), from its beam's start frame."""
+    index = _beam_index(design)
+    return [
+        _gear(beam, dof, _start_rotation(skeleton, index[beam.name]))
+        for beam, dof in design.bending_dofs
+    ]
+
+
+def _chain_start(
+    root: mujoco.MjsBody,
+    design: RobotDesign,
+    skeleton: Skeleton,
+    b: int,
+    first_body: dict[str, mujoco.MjsBody],
+    tip_body: dict[str, mujoco.MjsBody],
+) -> tuple[mujoco.MjsBody, np.ndarray | list[float], np.ndarray]:
+    """The body beam ``b``'s first segment hangs from, and its position (m) and quaternion
+    there: ``root`` for a root beam, else its parent's first (``from_start``) or tip
+    segment, both already in ``first_body`` and ``tip_body``."""
+    beam = design.beams[b]
+    rotation = _start_rotation(skeleton, b)
+    if beam.parent is None:
+        pos = skeleton.positions[skeleton.beam_frames[b][0]] - (
+            skeleton.positions[0] if design.base is not None else 0.0
+        )
+        return root, pos, _quat_from_matrix(rotation)
+    index = _beam_index(design)
+    parent = design.beams[index[beam.parent]]
+    parent_rotation = _start_rotation(skeleton, index[parent.name])
+    dsp = parent.length / parent.n_segments
+    if beam.from_start:
+        parent_body, pos = first_body[parent.name], [0.0, 0.0, 0.0]
+    else:
+        parent_body, pos = tip_body[parent.name], [dsp, 0.0, 0.0]
+    return parent_body, pos, _quat_from_matrix(parent_rotation.T @ rotation)
+
+
+def _add_hinges(
+    body: mujoco.MjsBody,
+    design: RobotDesign,
+    skeleton: Skeleton,
+    b: int,
+    i: int,
+    gears: list[float],
+    dt: float,
+) -> list[tuple[int, str, float]]:
+    """Segment ``i`` of beam ``b``'s hinges on its ``body``; returns its tendon wraps:
+    (bending DoF, joint name, coefficient) for each DoF that drives a hinge, with
+    ``gears`` the DoFs' motor gears (N·m²) and ``dt`` the time step (s)."""
+    wraps = []
+    beam = design.beams[b]
+    for hinge in segment_hinges(design, skeleton, b, i)[:: hinge_order(i)]:
+        joint_name = f"{beam.name}_{i}_{hinge.name}"
+        joint = body.add_joint(name=joint_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=hinge.axis)
+        joint.stiffness[0] = hinge.stiffness
+        joint.damping[0] = hinge.damping
+        # The implicit damping as inertia the contacts meet (module docstring).
+        joint.armature = hinge.damping * dt
+        # Through the tendon the motor's torque gear·κ reaches the joint as drive·κ,
+        # the spring's pre-curvature torque k·θ_rest.
+        for d, (drive, gear) in enumerate(zip(hinge.drive, gears, strict=True)):
+            coef = float(drive / gear)
+            if abs(coef) > 1e-12:
+                wraps.append((d, joint_name, coef))
+    return wraps
+
+
+def _add_segment_geoms(
+    body: mujoco.MjsBody, design: RobotDesign, beam: Beam, i: int, free_tip: bool
+) -> tuple[mujoco.MjsGeom, list[mujoco.MjsGeom]]:
+    """Segment ``i`` of ``beam``'s capsule (its share of the mass, kg, and the tapered
+    radius at its middle, m) and its massless floor spheres; ``free_tip``: the segment is
+    its beam's last and no beam hangs from its tip."""
+    ds = beam.length / beam.n_segments
+    radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
+        beam.n_segments
+    )
+    # The free tip's capsule stops at the body's end instead of overhanging it.
+    end = max(ds - radius, ds / 2) if free_tip else ds
+    friction = dict(
+        friction=[design.friction, 0.005, 0.0001],
+        condim=3 if design.friction > 0 else 1,  # as the floor's
+    )
+    capsule = body.add_geom(
+        name=f"{beam.name}_{i}",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[0.0, 0.0, 0.0, end, 0.0, 0.0],
+        size=[radius, 0.0, 0.0],
+        mass=beam.mass / beam.n_segments,
+        **friction,
+    )
+    # Against the plane a capsule touches with its end caps only: one massless
+    # sphere per frame gives the same contacts without the duplicate that two
+    # capsules meeting at a frame would make (half the contacts of the Multigait).
+    centres = ([0.0, 0.0, 0.0], [end, 0.0, 0.0]) if free_tip else ([0.0, 0.0, 0.0],)
+    spheres = [
+        body.add_geom(
+            name=f"{beam.name}_{i}_foot{c}",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            pos=centre,
+            size=[radius, 0.0, 0.0],
+            density=0.0,
+            **friction,
+        )
+        for c, centre in enumerate(centres)
+    ]
+    return capsule, spheres
+
+
+def _add_beams(
+    root: mujoco.MjsBody,
+    design: RobotDesign,
+    skeleton: Skeleton,
+    gears: list[float],
+    dt: float,
+) -> tuple[list[mujoco.MjsGeom], list[mujoco.MjsGeom], list[list[tuple[str, float]]]]:
+    """Every beam as a chain of segment bodies, a tip site after its last, with
+    ``gears`` the bending motors' gears (N·m²) and ``dt`` the time step (s). Returns the
+    capsules, the floor spheres and, per bending DoF, (joint name, coefficient) for its
+    tendon."""
     tip_children = {beam.parent for beam in design.beams if not beam.from_start}
     first_body: dict[str, mujoco.MjsBody] = {}
     tip_body: dict[str, mujoco.MjsBody] = {}
-    # Per bending DoF: its motor's gear, and (joint name, coefficient) for its tendon.
-    gears = [
-        _gear(beam, dof, skeleton.rotations[skeleton.beam_frames[index[beam.name]][0]])
-        for beam, dof in design.bending_dofs
-    ]
+    capsules: list[mujoco.MjsGeom] = []
+    spheres: list[mujoco.MjsGeom] = []
     tendons: list[list[tuple[str, float]]] = [[] for _ in design.bending_dofs]
-    body = root  # the body the next segment of a beam hangs from (its previous one)
     for b, beam in enumerate(design.beams):
-        frames = skeleton.beam_frames[b]
-        rotation = skeleton.rotations[frames[0]]
         ds = beam.length / beam.n_segments
-        segment_mass = beam.mass / beam.n_segments
-        parent = None if beam.parent is None else beams[beam.parent]
-        parent_rotation = None
-        if parent is not None:
-            parent_rotation = skeleton.rotations[skeleton.beam_frames[index[parent.name]][0]]
+        # The body the next segment hangs from (its previous one), and its pose there.
+        parent_body, pos, quat = _chain_start(root, design, skeleton, b, first_body, tip_body)
         for i in range(beam.n_segments):
-            if i > 0:
-                parent_body, pos, quat = body, [ds, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
-            elif parent is None:
-                pos = skeleton.positions[frames[0]] - (
-                    skeleton.positions[0] if design.base is not None else 0.0
-                )
-                parent_body, quat = root, _quat_from_matrix(rotation)
-            else:
-                dsp = parent.length / parent.n_segments
-                if beam.from_start:
-                    parent_body, pos = first_body[parent.name], [0.0, 0.0, 0.0]
-                else:
-                    parent_body, pos = tip_body[parent.name], [dsp, 0.0, 0.0]
-                quat = _quat_from_matrix(parent_rotation.T @ rotation)
             body = parent_body.add_body(name=f"{beam.name}_{i}", pos=pos, quat=quat)
             if i == 0:
                 first_body[beam.name] = body
-                if parent is None and design.floating:
+                if beam.parent is None and design.floating:
                     body.add_freejoint(name=beam.name)
-            for hinge in segment_hinges(design, skeleton, b, i)[:: hinge_order(i)]:
-                joint_name = f"{beam.name}_{i}_{hinge.name}"
-                joint = body.add_joint(
-                    name=joint_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=hinge.axis
-                )
-                joint.stiffness[0] = hinge.stiffness
-                joint.damping[0] = hinge.damping
-                # The implicit damping as inertia the contacts meet (module docstring).
-                joint.armature = hinge.damping * dt
-                # Through the tendon the motor's torque gear·κ reaches the joint as drive·κ,
-                # the spring's pre-curvature torque k·θ_rest.
-                for d, (drive, gear) in enumerate(zip(hinge.drive, gears, strict=True)):
-                    coef = float(drive / gear)
-                    if abs(coef) > 1e-12:
-                        tendons[d].append((joint_name, coef))
-            radius = beam.radius_start + (beam.radius_end - beam.radius_start) * (i + 0.5) / (
-                beam.n_segments
-            )
-            # The free tip's capsule stops at the body's end instead of overhanging it.
+            for d, joint_name, coef in _add_hinges(body, design, skeleton, b, i, gears, dt):
+                tendons[d].append((joint_name, coef))
             free_tip = beam.name not in tip_children and i == beam.n_segments - 1
-            end = max(ds - radius, ds / 2) if free_tip else ds
-            friction = dict(
-                friction=[design.friction, 0.005, 0.0001],
-                condim=3 if design.friction > 0 else 1,  # as the floor's
-            )
-            capsule = body.add_geom(
-                name=f"{beam.name}_{i}",
-                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                fromto=[0.0, 0.0, 0.0, end, 0.0, 0.0],
-                size=[radius, 0.0, 0.0],
-                mass=segment_mass,
-                **friction,
-            )
+            capsule, feet = _add_segment_geoms(body, design, beam, i, free_tip)
             capsules.append(capsule)
-            # Against the plane a capsule touches with its end caps only: one massless
-            # sphere per frame gives the same contacts without the duplicate that two
-            # capsules meeting at a frame would make (half the contacts of the Multigait).
-            centres = ([0.0, 0.0, 0.0], [end, 0.0, 0.0]) if free_tip else ([0.0, 0.0, 0.0],)
-            for c, centre in enumerate(centres):
-                sphere = body.add_geom(
-                    name=f"{beam.name}_{i}_foot{c}",
-                    type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                    pos=centre,
-                    size=[radius, 0.0, 0.0],
-                    density=0.0,
-                    **friction,
-                )
-                spheres.append(sphere)
+            spheres += feet
+            parent_body, pos, quat = body, [ds, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
         body.add_site(name=f"{beam.name}_tip", pos=[ds, 0.0, 0.0])
         tip_body[beam.name] = body
+    return capsules, spheres, tendons
 
-    objects = _add_objects(world, scene)
-    impedance = None if design.floating else CONTACT_IMPEDANCE
-    _add_contact_pairs(
-        spec, floor, objects, capsules, spheres, impedance, design.friction_with_objects
-    )
+
+def _add_bending_motors(
+    spec: mujoco.MjSpec,
+    design: RobotDesign,
+    tendons: list[list[tuple[str, float]]],
+    gears: list[float],
+) -> None:
+    """Per bending DoF, a fixed tendon over its hinges and a motor on it with gear E·I
+    (N·m²), so that its ctrl is the curvature (1/m), limited to ±``curvature_max``."""
     for (_, dof), wraps, gear, n in zip(
         design.bending_dofs, tendons, gears, range(len(tendons)), strict=True
     ):
@@ -310,13 +383,38 @@ def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
         actuator.gear[0] = gear
         actuator.ctrllimited = True
         actuator.ctrlrange = [-dof.curvature_max, dof.curvature_max]
+
+
+def _add_base_servos(spec: mujoco.MjSpec) -> None:
+    """The base joint's position servo (kp, N/m) and velocity feed-forward servo (kv,
+    N·s/m)."""
+    position = spec.add_actuator(name="base_position", target="base")
+    position.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    position.set_to_position(kp=BASE_KP)
+    velocity = spec.add_actuator(name="base_velocity", target="base")
+    velocity.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    velocity.set_to_velocity(kv=BASE_KV)
+
+
+def build_spec(design: RobotDesign, scene: Scene, dt: float) -> mujoco.MjSpec:
+    """The MuJoCo model of the design's proxy in the scene, with time step ``dt`` (s)."""
+    spec = mujoco.MjSpec()
+    spec.modelname = design.name
+    _set_options(spec, design, scene, dt)
+    world = spec.worldbody
+    floor = _add_floor(world, design, scene)
+    skeleton = Skeleton.from_design(design)
+    root = _add_base(world, design, skeleton, dt)
+    gears = _bending_gears(design, skeleton)
+    capsules, spheres, tendons = _add_beams(root, design, skeleton, gears, dt)
+    objects = _add_objects(world, scene)
+    impedance = None if design.floating else CONTACT_IMPEDANCE
+    _add_contact_pairs(
+        spec, floor, objects, capsules, spheres, impedance, design.friction_with_objects
+    )
+    _add_bending_motors(spec, design, tendons, gears)
     if design.base is not None:
-        position = spec.add_actuator(name="base_position", target="base")
-        position.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        position.set_to_position(kp=BASE_KP)
-        velocity = spec.add_actuator(name="base_velocity", target="base")
-        velocity.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        velocity.set_to_velocity(kv=BASE_KV)
+        _add_base_servos(spec)
     return spec
 
 
