@@ -24,14 +24,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
 from softproxy_bench.design import RobotDesign, Scene, TaperedCylinderBody
 from softproxy_bench.inverse import InverseProblem
 from softproxy_bench.ramp import CommandRamp
-from softproxy_bench.simulation import SimulationDiverged, check_time_step, override_attribute
+from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cables import EmbeddedCable
 from .embedding import design_embeddings
@@ -50,6 +49,7 @@ from .pgs_constraints import (
     solve_pgs,
 )
 from .rigid import RigidBody
+from .taps import tap_substeps
 
 __all__ = ["CableRobot"]
 
@@ -404,17 +404,8 @@ class CableRobot:
             raise KeyError(f"no object {name!r}; objects: {sorted(self.bodies)}")
         return self.bodies[name]
 
-    def tap_physics_steps(self, fire: Callable[[float], None]) -> Callable[[], None]:
-        """Call ``fire(t)`` after every physics step inside :meth:`step` and
-        :meth:`step_inverse` (:class:`~softproxy_bench.simulation.Simulation`): both run
-        ``_substep`` once per physics step, which advances the clock."""
-        substep = self._substep
-
-        def tapped(*args: Any, **kwargs: Any) -> None:
-            substep(*args, **kwargs)
-            fire(self.time)
-
-        return override_attribute(self, "_substep", tapped)
+    # Recordings' physics-step tap (Simulation's optional hook).
+    tap_physics_steps = tap_substeps
 
     def close(self) -> None:
         """Nothing to release: numpy and scipy objects are freed with the object."""

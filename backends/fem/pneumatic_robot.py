@@ -42,14 +42,13 @@ impulses, which nodes touch), :attr:`contact_impulses` (N·s), :attr:`newton_ite
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
 from softproxy_bench.design import Material, RobotDesign, Scene, SlabBody
 from softproxy_bench.inverse import InverseProblem
 from softproxy_bench.ramp import CommandRamp
-from softproxy_bench.simulation import SimulationDiverged, check_time_step, override_attribute
+from softproxy_bench.simulation import SimulationDiverged, check_time_step
 
 from .cavity import CavitySurface
 from .embedding import design_embeddings
@@ -57,6 +56,7 @@ from .integrator import FEMSimulation, StepSystem
 from .ipc_floor import ContactNotConverged, FloorContact, FloorSolve
 from .linsolve import make_solver
 from .slab import slab_mesh
+from .taps import tap_substeps
 
 __all__ = ["PneumaticRobot"]
 
@@ -449,17 +449,8 @@ class PneumaticRobot:
     def set_object_pose(self, name: str, pose: np.ndarray) -> None:
         raise KeyError(f"no object {name!r}: the {self.design.name} scene has no objects")
 
-    def tap_physics_steps(self, fire: Callable[[float], None]) -> Callable[[], None]:
-        """Call ``fire(t)`` after every physics step inside :meth:`step` and
-        :meth:`step_inverse` (:class:`~softproxy_bench.simulation.Simulation`): both run
-        ``_substep`` once per physics step, which advances the clock."""
-        substep = self._substep
-
-        def tapped(*args: Any, **kwargs: Any) -> None:
-            substep(*args, **kwargs)
-            fire(self.time)
-
-        return override_attribute(self, "_substep", tapped)
+    # Recordings' physics-step tap (Simulation's optional hook).
+    tap_physics_steps = tap_substeps
 
     def close(self) -> None:
         """Nothing to release: numpy and scipy objects are freed with the object."""
