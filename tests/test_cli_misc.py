@@ -17,6 +17,8 @@ from softproxy_bench.backends.pybullet import builder as pybullet_builder
 
 import softproxy_bench  # noqa: F401  (registers the IDs)
 from softproxy_bench import cli, evaluation, registry
+from softproxy_bench.cli import rollout as cli_rollout
+from softproxy_bench.cli.common import significant
 
 
 def test_version_prints_the_installed_distribution(capsys):
@@ -94,7 +96,9 @@ def test_a_closed_pybullet_env_refuses_further_calls_clearly():
 def test_rollout_prints_a_slow_rtf_with_significant_digits(monkeypatch, capsys):
     # A clock that advances 1000 s per reading: one 0.3 s step has RTF 3e-4 ("0.0" before).
     clock = iter(range(0, 10**6, 1000))
-    monkeypatch.setattr(cli, "time", types.SimpleNamespace(perf_counter=lambda: next(clock)))
+    monkeypatch.setattr(
+        cli_rollout, "time", types.SimpleNamespace(perf_counter=lambda: next(clock))
+    )
     assert cli.main(["rollout", "Trunk-Proxy-v0", "--steps", "1"]) == 0
     line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("RTF"))
     control_dt = registry.load_task("trunk").control_dt
@@ -106,4 +110,4 @@ def test_rollout_prints_a_slow_rtf_with_significant_digits(monkeypatch, capsys):
     [(0.0123456, "0.0123"), (0.79, "0.790"), (15.34, "15.3"), (1534.6, "1535"), (0.0, "0")],
 )
 def test_significant_keeps_three_digits_in_fixed_point(value: float, text: str):
-    assert cli._significant(value) == text
+    assert significant(value) == text

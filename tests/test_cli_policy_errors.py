@@ -15,6 +15,7 @@ import gymnasium as gym
 import pytest
 
 from softproxy_bench import cli, registry
+from softproxy_bench.cli.policies import card_problem
 
 POLICY = registry.load_agent("sb3-ppo").shipped()["Trunk-Proxy-v0"]
 CARD = json.loads(POLICY.with_suffix(".json").read_text())
@@ -182,4 +183,4 @@ def test_a_network_that_makes_no_policy_is_refused_in_one_line(tmp_path, capsys)
 def test_every_shipped_card_passes_the_checks():
     for name in registry.agents():
         for path in getattr(registry.load_agent(name), "shipped", dict)().values():
-            assert cli._card_problem(json.loads(path.with_suffix(".json").read_text())) is None
+            assert card_problem(json.loads(path.with_suffix(".json").read_text())) is None

@@ -19,6 +19,7 @@ from rerun.chunk import Chunk, RrdReader
 from rrd_files import chunks, times
 
 from softproxy_bench import cli, evaluation, registry
+from softproxy_bench.cli.transfer import transfer_logger
 from softproxy_bench.viz import RecordEpisode, Recorder, substep_tap
 
 TRUNK_POLICY = registry.load_agent("sb3-ppo").shipped()["Trunk-Proxy-v0"]
@@ -322,7 +323,7 @@ def test_evaluate_records_the_first_episode_and_scores_as_without(tmp_path, caps
 
 
 def test_the_transfer_logger_records_proxy_and_fem_side_by_side(tmp_path):
-    # cli._transfer_logger as `softproxy transfer --rrd` calls it, on two proxies standing
+    # transfer_logger as `softproxy transfer --rrd` calls it, on two proxies standing
     # in for the transfer env's proxy and FEM (a FEM episode takes minutes).
     proxy, fem = gym.make("Trunk-Proxy-v0"), gym.make("Trunk-Proxy-v0")
     for env in (proxy, fem):
@@ -331,7 +332,7 @@ def test_the_transfer_logger_records_proxy_and_fem_side_by_side(tmp_path):
         unwrapped=types.SimpleNamespace(proxy=proxy.unwrapped, fem=fem.unwrapped, qp_time=0.01)
     )
     recorder = Recorder(tmp_path / "transfer.rrd")
-    log, recording = cli._transfer_logger(recorder, None)
+    log, recording = transfer_logger(recorder, None)
     info = {"tracking_error": 0.002, "qp_status": "optimal", "actuation": [0.1, 0.2]}
     with recording:
         log(transfer_env, {})  # the reset's call

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time  # noqa: F401  (the commands' clock, read as cli.time: tests replace it here)
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 
@@ -37,11 +36,6 @@ from softproxy_bench.cli import (
     transfer,
 )
 from softproxy_bench.cli.common import BadInput
-
-# The helpers tests reach at their old paths in the single-module cli.
-from softproxy_bench.cli.common import significant as _significant  # noqa: F401
-from softproxy_bench.cli.policies import card_problem as _card_problem  # noqa: F401
-from softproxy_bench.cli.transfer import transfer_logger as _transfer_logger  # noqa: F401
 
 __all__ = ["build_parser", "main"]
 

@@ -4,6 +4,7 @@ errors), writing the record, its plot and references."""
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 from typing import Any
 
@@ -141,7 +142,7 @@ def _references(args: argparse.Namespace, task: Any) -> tuple[Any, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Fit (or revalidate) and print the report and where it was written."""
-    from softproxy_bench import calibration, cli
+    from softproxy_bench import calibration
 
     task = _calibration_task(args.robot)
     # Checked before the FEM reference, which takes minutes: calibration fits a proxy.
@@ -153,10 +154,9 @@ def run(args: argparse.Namespace) -> int:
     if args.revalidate:
         return _revalidate(args, task, out)
     _check_stored(args, task)
-    # The package's clock (softproxy_bench.cli.time), which tests may replace.
-    begin = cli.time.perf_counter()
+    begin = time.perf_counter()
     reference, validation = _references(args, task)
-    reference_time = cli.time.perf_counter() - begin
+    reference_time = time.perf_counter() - begin
     result = calibration.calibrate(
         task,
         args.backend,

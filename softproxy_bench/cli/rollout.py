@@ -4,6 +4,7 @@ factor, optionally replayed on the FEM and recorded."""
 from __future__ import annotations
 
 import argparse
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -98,10 +99,6 @@ def _play(
     """One episode of at most ``args.steps`` env steps from ``args.seed``, the FEM (if
     any) fed the same actions: steps, return, last info, wall time of ``env.step`` (s),
     the FEM's return and last info."""
-    # The clock is the package's ``time``, looked up there at each reading: a test
-    # replaces softproxy_bench.cli.time to pin the RTF.
-    from softproxy_bench import cli
-
     obs, _ = env.reset(seed=args.seed)
     if hasattr(policy, "reset"):
         policy.reset(args.seed)
@@ -111,9 +108,9 @@ def _play(
     fem_total, fem_info, fem_done = 0.0, {}, False
     for _ in range(args.steps):
         action = policy(obs)
-        start = cli.time.perf_counter()
+        start = time.perf_counter()
         obs, reward, terminated, truncated, info = env.step(action)
-        wall += cli.time.perf_counter() - start
+        wall += time.perf_counter() - start
         total += reward
         steps += 1
         if fem and not fem_done:
