@@ -363,7 +363,7 @@ class _FloorStep:
     def newton_step(self, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The step δ (3N,) m/s and the pressures (K,) Pa with the current factorization,
         making its Schur part first if ``fresh`` (one solve with Gᵀ's columns beside
-        ``rhs``: cheaper than two, 3.9 against 1.5 + 3.9 ms at resolution 1)."""
+        ``rhs``: cheaper than two solves)."""
         fresh, self.fresh = self.fresh, False
         solver, G, h = self.floor.solver, self.G, self.h
         if not self.k:
