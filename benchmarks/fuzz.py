@@ -9,18 +9,25 @@ object over a step, and the episodes whose object ends farther than ``--reach`` 
 start in the floor plane.
 
 With ``--fem-episodes N`` the first N episodes of each (ID, backend, actions) are played
-again, action for action, on the task's FEM ID (``command="configuration"``, open loop):
-the comment under the table counts the episodes whose object went beyond ``--reach`` on
-the proxy but not on the FEM.
+again, action for action, on the task's FEM ID (``command="configuration"``, open loop), at
+each time step of ``--fem-dt`` (s; the FEM's default step alone if not given). A second
+table pairs each model with the FEM at the first of those steps, episode by episode: how
+often one's object went beyond ``--reach`` where the other's did not, in both directions,
+and the spread of the difference of their objects' displacements. A cube pushed over a
+floor is chaotic (a tip over a corner or not), so two faithful models disagree on some
+episodes; the FEM at a second time step measures how many its own discretization does,
+the yardstick for a proxy's disagreement. ``--json FILE`` writes every episode's
+displacements.
 
     python benchmarks/fuzz.py [--steps N] [--ids ID ...] [--backends B ...] [--reach M]
-        [--fem-episodes N]
+        [--fem-episodes N] [--fem-dt DT ...] [--actions random|bang-bang ...] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import json
 import time
 
 import gymnasium as gym
@@ -38,6 +45,7 @@ def fuzz(
     reach: float,
     fem_id: str | None = None,
     fem_episodes: int = 0,
+    fem_dts: tuple[float | None, ...] = (None,),
 ) -> dict:
     env = gym.make(env_id, backend=backend)
     unwrapped = env.unwrapped
@@ -49,7 +57,7 @@ def fuzz(
     reasons = collections.Counter()
     start = time.perf_counter()
     done, episode = 0, 0
-    played: list[tuple[list[np.ndarray], bool]] = []  # per episode: actions, object beyond reach
+    played: list[tuple[list[np.ndarray], float]] = []  # per episode: actions, object displacement
     while done < steps:
         env.reset(seed=episode)
         episode += 1
@@ -84,20 +92,17 @@ def fuzz(
                     worst["object_floor"] = max(worst["object_floor"], -float(corner.min()))
             if terminated or truncated or done >= steps:
                 break
-        beyond = any(
-            np.linalg.norm((sim.object_pose(obj.name)[:3] - starts[obj.name]) @ _floor_plane(scene))
-            > reach
-            for obj in scene.objects
-        )
-        stats["beyond_reach"] += int(beyond)
-        played.append((actions, beyond))
+        moved = _displacement(sim, scene, starts)
+        stats["beyond_reach"] += int(moved > reach)
+        played.append((actions, moved))
     env.close()
+    displacements = {"proxy": [moved for _, moved in played[:fem_episodes]]}
     if fem_id is not None and scene.objects:
-        for seed, (actions, beyond) in enumerate(played[:fem_episodes]):
-            fem_beyond = _beyond_reach_on(fem_id, seed, actions, reach)
-            stats["fem_episodes"] += 1
-            stats["fem_beyond_reach"] += int(fem_beyond)
-            stats["beyond_fem"] += int(beyond and not fem_beyond)
+        for dt in fem_dts:
+            displacements[f"fem dt={dt or 'default'}"] = [
+                _displacement_on(fem_id, seed, actions, dt)
+                for seed, (actions, _) in enumerate(played[:fem_episodes])
+            ]
     return dict(
         episodes=episode,
         steps=done,
@@ -105,13 +110,24 @@ def fuzz(
         **stats,
         reasons=dict(reasons),
         **worst,
+        displacements=displacements,
     )
 
 
-def _beyond_reach_on(fem_id: str, seed: int, actions, reach: float) -> bool:
-    """Whether an object ends farther than ``reach`` from its start in the floor plane when
-    the FEM plays ``actions`` open loop (``command="configuration"``) from reset ``seed``."""
-    env = gym.make(fem_id, command="configuration")
+def _displacement(sim, scene, starts: dict[str, np.ndarray]) -> float:
+    """The largest distance, m, an object has moved from its start in the floor plane."""
+    plane = _floor_plane(scene)
+    return max(
+        (float(np.linalg.norm((sim.object_pose(n)[:3] - s) @ plane)) for n, s in starts.items()),
+        default=0.0,
+    )
+
+
+def _displacement_on(fem_id: str, seed: int, actions, dt: float | None) -> float:
+    """:func:`_displacement` at the end of ``actions`` played open loop
+    (``command="configuration"``) on the FEM from reset ``seed``, at time step ``dt``, s
+    (None: the FEM's default)."""
+    env = gym.make(fem_id, command="configuration", **({} if dt is None else {"dt": dt}))
     env.reset(seed=seed)
     sim, scene = env.unwrapped.simulation, env.unwrapped.task.scene
     starts = {obj.name: sim.object_pose(obj.name)[:3].copy() for obj in scene.objects}
@@ -119,9 +135,31 @@ def _beyond_reach_on(fem_id: str, seed: int, actions, reach: float) -> bool:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
-    moved = [(sim.object_pose(n)[:3] - start) @ _floor_plane(scene) for n, start in starts.items()]
+    moved = _displacement(sim, scene, starts)
     env.close()
-    return any(np.linalg.norm(m) > reach for m in moved)
+    return moved
+
+
+def paired_rows(displacements: dict[str, list[float]], reach: float) -> list[str]:
+    """Markdown rows pairing every model with the first FEM entry of ``displacements``
+    (model name → per-episode object displacement, m), episode by episode."""
+    names = [n for n in displacements if n.startswith("fem")]
+    if not names:
+        return []
+    reference = np.asarray(displacements[names[0]])
+    rows = []
+    for name, values in displacements.items():
+        if name == names[0]:
+            continue
+        d = np.asarray(values)
+        far, ref_far = d > reach, reference > reach
+        diff = np.abs(d - reference) * 1e3
+        rows.append(
+            f"| {name} | {names[0]} | {len(d)} | {int(far.sum())} | {int(ref_far.sum())} | "
+            f"{int((far & ~ref_far).sum())} | {int((ref_far & ~far).sum())} | "
+            f"{np.median(diff):.0f} | {np.percentile(diff, 90):.0f} |"
+        )
+    return rows
 
 
 def _floor_plane(scene) -> np.ndarray:
@@ -144,7 +182,20 @@ def main() -> None:
         default=0,
         help="replay this many episodes' actions on the FEM ID (with objects only)",
     )
+    parser.add_argument(
+        "--fem-dt",
+        type=float,
+        nargs="*",
+        default=None,
+        help="s, the FEM's time steps for the replays (default: its own alone)",
+    )
+    parser.add_argument(
+        "--actions", nargs="*", default=["random", "bang-bang"], choices=["random", "bang-bang"]
+    )
+    parser.add_argument("--json", default=None, help="write every episode's displacements here")
     args = parser.parse_args()
+    fem_dts = tuple(args.fem_dt) if args.fem_dt else (None,)
+    paired, dumped = [], {}
     print(
         "| ID | backend | actions | steps | episodes | diverged | object > reach | "
         "robot under floor mm | robot in object mm | object under floor mm | "
@@ -157,9 +208,18 @@ def main() -> None:
         for backend in registry.backend_names("proxy", registry.task_design(task)):
             if args.backends and backend not in args.backends:
                 continue
-            for mode in ("random", "bang-bang"):
+            for mode in args.actions:
                 fem_id = registry.env_id(task, "fem") if args.fem_episodes else None
-                r = fuzz(env_id, backend, mode, args.steps, args.reach, fem_id, args.fem_episodes)
+                r = fuzz(
+                    env_id,
+                    backend,
+                    mode,
+                    args.steps,
+                    args.reach,
+                    fem_id,
+                    args.fem_episodes,
+                    fem_dts,
+                )
                 print(
                     f"| {env_id} | {backend} | {mode} | {r['steps']} | {r['episodes']} | "
                     f"{r.get('diverged', 0)} | {r.get('beyond_reach', 0)} | "
@@ -167,17 +227,24 @@ def main() -> None:
                     f"{1e3 * r['object_floor']:.1f} | {r['object_speed']:.2f} | {r['wall']:.0f} |",
                     flush=True,
                 )
-                if r.get("fem_episodes"):
-                    print(
-                        f"<!-- {env_id} {backend} {mode}: of its first {r['fem_episodes']} "
-                        f"episodes replayed on the FEM, the object went beyond reach on the "
-                        f"proxy {r.get('beyond_fem', 0)} times where the "
-                        f"FEM's did not; the FEM's went beyond {r.get('fem_beyond_reach', 0)} "
-                        f"times -->",
-                        flush=True,
-                    )
                 for reason, count in r["reasons"].items():
                     print(f"<!-- {env_id} {backend} {mode}: {count} × {reason} -->", flush=True)
+                label = f"{env_id} {backend} {mode}"
+                dumped[label] = r["displacements"]
+                rows = paired_rows(r["displacements"], args.reach)
+                paired += [f"| {label} | {row[2:]}" for row in rows]
+    if paired:
+        print(
+            f"\nPaired with the FEM, episode by episode (objects beyond {args.reach} m; the "
+            "difference of the two objects' displacements, mm):\n\n"
+            "| ID, backend, actions | model | against | episodes | model beyond | against beyond | "
+            "model only | against only | median diff | 90th pct diff |\n"
+            "|---|---|---|---|---|---|---|---|---|---|"
+        )
+        print("\n".join(paired), flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(dumped, f, indent=1)
 
 
 if __name__ == "__main__":
