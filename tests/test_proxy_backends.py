@@ -325,11 +325,11 @@ def test_trunk_trajectories_agree_with_the_reference(backend):
     """The same 10 actions (3 s, pushing the cube) on the MuJoCo and pybullet proxies give
     skeleton trajectories within 5 % of the trunk length, mean over time and points.
 
-    Measured: 0.81 % mean, 4.0 % at the worst point and step (0.39 % and 1.8 % while
-    MuJoCo's trunk met the floor with its capsules rather than frame spheres). The models are
-    the same (lumped stiffness, damping, pre-curvature); the integrators differ (MuJoCo
-    implicitfast, pybullet backward Euler) and so do the contacts (MuJoCo's soft ones, and
-    pybullet's constraint solver seeing the contact armature). Uniform random actions,
+    Measured: 1.69 % mean, 12.9 % at the worst point and step, each backend on its own
+    calibrated parameters. The models are the same (lumped stiffness, damping,
+    pre-curvature); the integrators differ (MuJoCo implicitfast, pybullet backward Euler)
+    and so do the contacts with the cube (MuJoCo's soft ones, and pybullet's constraint
+    solver seeing the contact armature). Uniform random actions,
     which drag the trunk over the floor, disagree more: 0.7–2.2 % for seeds 0–5.
     """
     reference, other = skeleton_trajectory(REFERENCE), skeleton_trajectory(backend)

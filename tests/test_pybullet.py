@@ -1,12 +1,13 @@
 """The pybullet beam proxy's own machinery: isolation, pickling, friction pairs, leaks, the
-Multigait's contact Jacobian and its time-step limits (the physics both backends share,
-agreement with MuJoCo included, is in test_proxy_backends.py)."""
+floor contacts' Jacobian and approach bound, and the time-step limits (the physics both
+backends share, agreement with MuJoCo included, is in test_proxy_backends.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 import pickle
 
+import gymnasium as gym
 import numpy as np
 import psutil
 import pybullet
@@ -18,6 +19,7 @@ from softproxy_bench.tasks.trunk import trunk_design, trunk_scene
 import softproxy_bench  # noqa: F401  (registers the IDs)
 from softproxy_bench.design import Scene
 from softproxy_bench.simulation import SimulationDiverged
+from softproxy_bench.watchdog import floor_heights, state_point_radii
 
 WEIGHTLESS = Scene(gravity=(0.0, 0.0, 0.0))
 
@@ -149,19 +151,39 @@ def test_multigait_is_built_and_offered():
     sim.close()
 
 
-def test_multigait_contact_jacobian_is_pybullets():
-    """The floor spheres' contact-point Jacobian (base [ω, v] in its frame, then the
-    joints) is pybullet's own (``calculateJacobian``, which works in the base frame),
-    rotated to world, to 1e-7 — in a curled, tilted pose on the floor."""
-    sim = PybulletProxy(multigait_design(), multigait_scene())
-    sim.actuate(np.array([21.9, 21.9, 41.7, 41.7, 0.0, 0.0]))
+def _curled_on_the_floor(robot: str) -> PybulletProxy:
+    """A proxy in a curled pose with some frame spheres on the floor: the Multigait's legs
+    curled (its body tilted), or the Trunk's tip half bent down into the floor with the
+    base slid back."""
+    if robot == "multigait":
+        sim = PybulletProxy(multigait_design(), multigait_scene())
+        sim.actuate(np.array([21.9, 21.9, 41.7, 41.7, 0.0, 0.0]))
+    else:
+        sim = PybulletProxy(trunk_design(), trunk_scene())
+        sim.actuate(np.array([-10.0, 0.0, -25.0, 0.0, -0.05]))
     sim.step(25)
+    return sim
+
+
+def _base_frame(sim: PybulletProxy) -> tuple[tuple, tuple, np.ndarray]:
+    kw, body = sim._kw, sim._model.body
+    com, quat = pybullet.getBasePositionAndOrientation(body, **kw)
+    return com, quat, np.array(pybullet.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+
+@pytest.mark.parametrize("robot", ["multigait", "trunk"])
+def test_floor_contact_jacobian_is_pybullets(robot):
+    """The floor spheres' contact-point Jacobian (a floating base's [ω, v] in its frame,
+    then the joints, the Trunk's base slide among them) is pybullet's own
+    (``calculateJacobian``, which works in the base frame), rotated to world, to 1e-7 — in
+    a curled pose on the floor."""
+    sim = _curled_on_the_floor(robot)
     kw, body, model = sim._kw, sim._model.body, sim._model
     q = [s[0] for s in pybullet.getJointStates(body, sim._joints, **kw)]
-    com, quat = pybullet.getBasePositionAndOrientation(body, **kw)
-    rotation = np.array(pybullet.getMatrixFromQuaternion(quat)).reshape(3, 3)
-    points, gaps, jac = sim._sphere_contacts(com, rotation)
-    assert len(points) == 30 and (gaps < 1e-3).sum() < 30  # legs lifted off the floor
+    com, quat, rotation = _base_frame(sim)
+    # A large free velocity: every sphere may reach the floor, so all are returned.
+    points, gaps, jac = sim._sphere_contacts(com, rotation, np.full(sim._n, 1e3))
+    assert len(points) == len(model.sphere_radii) and 0 < (gaps < 1e-3).sum() < len(points)
     for s in range(len(points)):
         link = int(model.sphere_links[s])
         if link < 0:
@@ -180,23 +202,101 @@ def test_multigait_contact_jacobian_is_pybullets():
     sim.close()
 
 
+@pytest.mark.parametrize("robot", ["multigait", "trunk"])
+def test_the_approach_bound_is_never_below_a_spheres_speed(robot):
+    """The floor solve skips a step when no sphere can reach the floor: its bound on each
+    sphere's approach, Σ |rate| · lever (a bound on its centre's speed), is at least the
+    normal speed its Jacobian gives, for random generalized velocities in a curled pose (a
+    bound too small would miss contacts)."""
+    sim = _curled_on_the_floor(robot)
+    com, _, rotation = _base_frame(sim)
+    _, _, jac = sim._sphere_contacts(com, rotation, np.full(sim._n, 1e3))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v = rng.normal(size=sim._n) * rng.choice([1e-3, 1.0, 10.0], size=sim._n)
+        speeds = np.abs(jac[:, 0] @ v)
+        assert np.all(sim._levers @ np.abs(v) >= speeds * (1 - 1e-12))
+    sim.close()
+
+
+# Bang-bang actions from reset(seed=6) that pressed the Trunk's capsules, met by pybullet's
+# solver only once inside, 20.6 mm under the floor at the 8th step (flagged, truncated).
+HARD_PRESS = [
+    [-1, 1, -1, -1, 1],
+    [1, 1, 1, -1, 1],
+    [-1, -1, -1, -1, -1],
+    [-1, -1, -1, -1, 1],
+    [-1, 1, -1, -1, 1],
+    [1, -1, 1, 1, -1],
+    [-1, 1, -1, 1, -1],
+    [-1, 1, -1, -1, 1],
+]
+
+
+def test_a_hard_press_no_longer_sinks_the_trunk_through_the_floor():
+    """Met by the frame spheres in the spring solve, which see the step's free motion
+    coming, the hard press keeps the neutral fibre above the floor and the surface within
+    3 mm of it at every step (its soft contacts, ρ = 0.1, sink 2.2 mm under the press; the
+    env's tolerance is 10 mm for the fibre)."""
+    env = gym.make("Trunk-Proxy-v0", backend="pybullet")
+    env.reset(seed=6)
+    task, sim = env.unwrapped.task, env.unwrapped.simulation
+    floor, radii = task.scene.floor, state_point_radii(task.design)
+    for action in HARD_PRESS:
+        _, _, _, _, info = env.step(np.array(action, np.float32))
+        assert not info["diverged"], info["diverged_reason"]
+        heights = floor_heights(sim.skeleton_points(), floor.point, floor.normal)
+        assert heights.min() > 0.0 and (radii - heights).max() < 3e-3
+    env.close()
+
+
+def test_skipping_the_floor_solve_far_from_the_floor_changes_nothing():
+    """Between exact gap computations the floor solve carries a lower bound on each gap
+    (the bound above, over every engine step) and skips the step while no sphere can reach
+    the floor: the hard press, which lands on and leaves the floor, gives bit-identical
+    states with the gaps computed on every engine step."""
+
+    def press(sim: PybulletProxy) -> np.ndarray:
+        out = []
+        for action in HARD_PRESS:
+            low, high = sim.design.configuration_limits()[:2]
+            sim.actuate(low + (np.array(action) + 1) / 2 * (high - low))
+            sim.step(30)
+            out.append(sim.skeleton_points().copy())
+        return np.array(out)
+
+    carried = PybulletProxy(trunk_design(), trunk_scene())
+    exact = PybulletProxy(trunk_design(), trunk_scene())
+    solve = exact._floor_contacts
+
+    def always_exact(*args):
+        exact._gap_bound = None
+        return solve(*args)
+
+    exact._floor_contacts = always_exact
+    np.testing.assert_array_equal(press(carried), press(exact))
+    carried.close()
+    exact.close()
+
+
 def test_time_step_limits_follow_the_parameters():
-    """The largest dt is the tightest of the fastest ramp and, on a floating design's soft
-    floor, the step whose sink ρ·g·h·max(τ, h) reaches the smallest frame radius; each
-    moves with its parameter, and a dt beyond it is refused naming it."""
+    """The largest dt is the tightest of the fastest ramp and, on a soft floor, the step
+    whose sink ρ·g·h·max(τ, h) reaches the smallest frame radius; each moves with its
+    parameter, and a dt beyond it is refused naming it."""
     trunk = trunk_design()
     low, high, rate = trunk.configuration_limits()
-    limit, reason = time_step_limit(trunk, trunk_scene())
+    limit, reason = time_step_limit(trunk, WEIGHTLESS)
     assert limit == pytest.approx(np.min((high - low) / rate)) and "ramp" in reason
-    walker, scene = multigait_design(), multigait_scene()
-    radius = min(r for b in walker.beams for r in (b.radius_start, b.radius_end))
     settings = PybulletSettings()
-    g = np.linalg.norm(scene.gravity)
-    limit, reason = time_step_limit(walker, scene, settings)
-    sink = settings.contact_softness * g * limit * max(settings.contact_time, limit)
-    assert sink == pytest.approx(radius) and "sink" in reason
     softer = dataclasses.replace(settings, contact_softness=2 * settings.contact_softness)
-    assert time_step_limit(walker, scene, softer)[0] < limit
+    for design, scene in ((trunk, trunk_scene()), (multigait_design(), multigait_scene())):
+        radius = min(r for b in design.beams for r in (b.radius_start, b.radius_end))
+        g = np.linalg.norm(scene.gravity)
+        limit, reason = time_step_limit(design, scene, settings)
+        sink = settings.contact_softness * g * limit * max(settings.contact_time, limit)
+        assert sink == pytest.approx(radius) and "sink" in reason
+        assert time_step_limit(design, scene, softer)[0] < limit
+    walker, scene = multigait_design(), multigait_scene()
     with pytest.raises(ValueError, match=r"dt = 0.6 s exceeds .*: a soft contact's sink"):
         PybulletProxy(walker, scene, dt=0.6)
 
@@ -219,4 +319,4 @@ def test_the_hinge_springs_explicit_part_bounds_the_step_below_theta_one_half():
             PybulletProxy(design, scene, dt=1.01 * limit, settings=settings)
     for theta in (0.5, 1.0):
         _, reason = time_step_limit(design, scene, PybulletSettings(implicit_stiffness=theta))
-        assert "ramp" in reason
+        assert "hinge springs" not in reason

@@ -19,11 +19,9 @@ multibody (``createMultiBody``), and returns what the simulation
   joint's implicit terms H = hC + θh²K (the base link carries the base's as mass), so
   that pybullet's contact solver meets the damped chain (why: the simulation's module
   docstring).
-- Contact geometry as MuJoCo's for a floating design: the floor meets one sphere per
-  frame (at each segment's start, at a free tip's end) in the simulation's own solve, so
-  the spheres are listed in the model, not made pybullet shapes; objects meet the
-  capsules through pybullet. The Trunk's capsules meet floor and objects in pybullet, as
-  calibrated.
+- Contact geometry as MuJoCo's: the floor meets one sphere per frame (at each segment's
+  start, at a free tip's end) in the simulation's own solve, so the spheres are listed in
+  the model, not made pybullet shapes; objects meet the capsules through pybullet.
 - pybullet multiplies friction coefficients: floor and objects get √μ_o, the robot
   μ_robot / √μ_o (μ_o the smallest object coefficient), so robot–object is μ_robot,
   object–floor μ_o and robot–floor μ_robot (the larger, as MuJoCo takes it).
@@ -138,8 +136,8 @@ class PybulletSettings:
             contact solver, in units of its joint's implicit terms hC + θh²K; 0 turns
             it off (and the shadow client with it). A floating design carries none
             (see :func:`armature`).
-        contact_time: a floating design's floor contacts (solved with the springs, see
-            the simulation's module docstring) remove a penetration at this time
+        contact_time: the floor contacts (solved with the springs, see the
+            simulation's module docstring) remove a penetration at this time
             constant, s (MuJoCo's ``solref`` time constant, 0.02 s); at least one engine
             step.
         contact_softness: their regularization R = ρ · diag(W) of the contact problem,
@@ -185,7 +183,7 @@ class _Model:
     frame_links: np.ndarray  # (F,) link whose frame is the skeleton frame (-1: base)
     frame_offset: np.ndarray  # (F,) offset along that link's x axis, m
     joint_axes: np.ndarray  # (joints, 3) each movable joint's axis in its link's frame
-    # A floating design's floor spheres (none otherwise): link (-1: the base), centre in
+    # The floor spheres (none without a floor): link (-1: a floating base), centre in
     # that link's frame (the base's: its frame origin's), radius, and which joints move it.
     sphere_links: np.ndarray  # (S,)
     sphere_centres: np.ndarray  # (S, 3) m
@@ -324,7 +322,7 @@ class _Links:
     stiffness: list[float] = field(default_factory=list)
     damping: list[float] = field(default_factory=list)
     gear: list[np.ndarray] = field(default_factory=list)
-    # A floating design's floor spheres: (link, -1 for the base; centre in its frame, m;
+    # The floor spheres: (link, -1 for a floating base; centre in its frame, m;
     # radius, m).
     spheres: list[tuple[int, tuple[float, ...], float]] = field(default_factory=list)
 
@@ -420,16 +418,12 @@ class _Chain:
         self.h, self.theta = dt / settings.substeps, settings.implicit_stiffness
         self.scale = armature(design, settings)
         self.tip_children = {beam.parent for beam in design.beams if not beam.from_start}
-        # Collision shapes as on MuJoCo for a floating design: the floor meets one sphere
-        # per frame, the objects the capsules. The Trunk's capsules meet the floor too, as
-        # they did when its agreement with MuJoCo was measured. Shapes only where
-        # something can meet them.
-        self.with_capsules = bool(scene.objects) or (
-            scene.floor is not None and not design.floating
-        )
-        # A floating design's frame spheres meet the floor in the proxy's own implicit
-        # solve (the simulation's module docstring), not in pybullet's.
-        self.with_spheres = scene.floor is not None and design.floating
+        # Collision shapes as on MuJoCo: the floor meets one sphere per frame, the objects
+        # the capsules; capsules only where there are objects to meet them.
+        self.with_capsules = bool(scene.objects)
+        # The frame spheres meet the floor in the proxy's own implicit solve (the
+        # simulation's module docstring), not in pybullet's.
+        self.with_spheres = scene.floor is not None
         self.links = _Links()
         self.base = _Base()
         self.root_link, self.base_joint = -1, None
@@ -699,25 +693,23 @@ def _set_dynamics(
 def _set_collision_filters(
     kw: dict[str, int],
     body: int,
-    design: RobotDesign,
     groups: list[int],
     index: np.ndarray,
     objects: dict[str, int],
     floor: int | None,
 ) -> None:
-    """Collision groups, as on MuJoCo: capsules meet the objects (and, for a clamped design,
-    the floor), objects meet everything, the robot never itself (pybullet would skip its
-    self-pairs anyway, after the broadphase: filtering them saves time a step). A floating
-    design's spheres are not pybullet shapes: they meet the floor in the proxy's own solve.
-    ``groups`` are the links' in the order given, ``index`` pybullet's index of each."""
-    masks = {0: 0, _SPHERE: 0, _CAPSULE: _OBJECT | (0 if design.floating else _FLOOR)}
+    """Collision groups, as on MuJoCo: capsules meet the objects, objects meet everything,
+    the robot never itself (pybullet would skip its self-pairs anyway, after the
+    broadphase: filtering them saves time a step). The frame spheres are not pybullet
+    shapes: they meet the floor in the proxy's own solve. ``groups`` are the links' in the
+    order given, ``index`` pybullet's index of each."""
+    masks = {0: 0, _SPHERE: 0, _CAPSULE: _OBJECT}
     for link, group in [(-1, 0), *zip(index, groups, strict=True)]:
         pybullet.setCollisionFilterGroupMask(body, int(link), group, masks[group], **kw)
     for uid in objects.values():
         pybullet.setCollisionFilterGroupMask(uid, -1, _OBJECT, _FLOOR | _OBJECT | _CAPSULE, **kw)
     if floor is not None:
-        robot = 0 if design.floating else _CAPSULE
-        pybullet.setCollisionFilterGroupMask(floor, -1, _FLOOR, _OBJECT | robot, **kw)
+        pybullet.setCollisionFilterGroupMask(floor, -1, _FLOOR, _OBJECT, **kw)
 
 
 def _moved_by(parents: list[int], links: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -782,7 +774,7 @@ def build(
     body = _create_body(kw, chain.base, chain.links)
     index = _pybullet_index(kw, body, len(chain.links.masses))
     _set_dynamics(kw, body, design, chain, index, floor_friction)
-    _set_collision_filters(kw, body, design, chain.links.groups, index, objects, floor)
+    _set_collision_filters(kw, body, chain.links.groups, index, objects, floor)
     model = _model(body, objects, design, chain, index)
     # Free the joints of pybullet's default velocity motors: the springs are torques.
     pybullet.setJointMotorControlArray(

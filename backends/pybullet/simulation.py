@@ -1,7 +1,7 @@
 """The beam proxy on pybullet: :class:`PybulletProxy`, the simulation of the world that
 :mod:`softproxy_bench.backends.pybullet.builder` builds (whose module docstring describes
 the model: links, joints, collision shapes, friction, floor). Here: the time step limit,
-stepping (the implicit spring solve, a floating design's floor contacts), the state and
+stepping (the implicit spring solve, the floor contacts), the state and
 its checks, observations, object poses and pickling. Every proxy owns its DIRECT clients,
 so two proxies in one process never share state.
 
@@ -23,31 +23,36 @@ own means stands in for them on the Trunk:
 
 Contact armature. pybullet's contact solver sees the chain's inertia (grams), not its
 joint damping: a contact impulse of physical size kicks the distal joints to high speeds
-and lets the trunk sink into the floor. Each link therefore carries, as rotational inertia
-about its joint, that joint's implicit terms H = hC + θh²K (the builder's), so contacts
-meet the damped chain as MuJoCo's do. The springs are still integrated with the physical
-M and b, read from a copy of the chain without the armature in a second, never-stepped
-client (the shadow), and the torque that makes the armed body take that Δv is one
-inverse-dynamics call on it: free motion is unchanged to round-off.
+and lets the trunk sink into the objects. Each link of a clamped design therefore
+carries, as rotational inertia about its joint, that joint's implicit terms
+H = hC + θh²K (the builder's), so contacts meet the damped chain as MuJoCo's do. The
+springs are still integrated with the physical M and b, read from a copy of the chain
+without the armature in a second, never-stepped client (the shadow), and the torque that
+makes the armed body take that Δv is one inverse-dynamics call on it: free motion is
+unchanged to round-off.
 
-Floating designs (the Multigait): floor contacts in the spring solve. The free base's six
-dofs enter the same implicit solve (pybullet's mass matrix is [ω, v, joints] in the base
-frame, its inverse dynamics returns [F, M, τ]; in free flight pybullet then gives the
-joints' Δv to round-off). On the floor, pybullet's contact solver cannot take part: it
-sees M, not A = M + hC + θh²K, so it cancels the spring torques (a curled leg stays flat),
-and the link armature that fixes this for the clamped Trunk loads the free base's
-rotation many times over (the gait then strays from MuJoCo's). The frame spheres are
-therefore no pybullet shapes; each engine step (:meth:`PybulletProxy._floor_contacts`)
-takes the spheres near the floor, their contact points' Jacobian J (one link-state
-call: joint axes and origins, the base's [ω, v]) and solves, with the step's Cholesky
+Floor contacts in the spring solve. The free base's six dofs of a floating design (the
+Multigait) enter the same implicit solve as the joints (pybullet's mass matrix is
+[ω, v, joints] in the base frame, its inverse dynamics returns [F, M, τ]; in free flight
+pybullet then gives the joints' Δv to round-off). Against the floor, pybullet's contact
+solver cannot take part: it sees M, not A = M + hC + θh²K, so it cancels the spring
+torques (a curled leg stays flat), and the link armature that stands in for A on a
+clamped design loads a free base's rotation many times over (the gait then strays from
+MuJoCo's). On a clamped design (the Trunk) it let a hard press sink the trunk 20 mm into
+the floor in one step, a contact the solver met only once the capsule was inside. The
+frame spheres are therefore no pybullet shapes; each engine step
+(:meth:`PybulletProxy._floor_contacts`) takes the spheres that can reach the floor
+within the step at their free velocity, their contact points' Jacobian J (one link-state
+call: joint axes and origins, a free base's [ω, v]) and solves, with the step's Cholesky
 factor of A, the contact problem on W = J A⁻¹ Jᵀ — the springs, dampers and free base
 are in the inertia the contacts meet, as in MuJoCo, where the contacts see the joints'
 armature c·dt. The impulses are MuJoCo's pyramidal cone (edges n ± μ t, nonnegative
 weights; μ = 0 normal only) regularized as MuJoCo's soft contacts (``contact_softness``,
 ``contact_time``), one NNLS solve. pybullet then steps with the contact forces applied
-at their points and joint torques M Δv/h + b − Jᵀλ/h, which gives that Δv (the base's
-share of the contact term is exactly Jᵀλ, since A and M differ in the joints only).
-Why not the alternatives on the Multigait:
+at their points and joint torques M Δv/h + b − Jᵀλ/h, which gives that Δv (a free base's
+share of the contact term is exactly Jᵀλ, since A and M differ in the joints only; on an
+armed body, inverse dynamics of the armed chain gives the torque for Δv). Why not the
+alternatives on the Multigait:
 
 - pybullet's POSITION_CONTROL motors are hard velocity constraints (btMultiBodyJointMotor:
   target joint velocity kp·(q* − q)/dt + v + kd·(v* − v), no constraint mixing): a loaded
@@ -56,10 +61,9 @@ Why not the alternatives on the Multigait:
 - Explicit spring–dampers need h < 2/λmax(M⁻¹C), microseconds for the connectors'
   in-plane damping on gram links: thousands of substeps per env step.
 
-Known differences from MuJoCo: its contacts are soft and these are not, so dragging the
-trunk over the floor at full base speed differs most; a cube flung by a fast sweep lands
-elsewhere. Objects touching a floating design's capsules meet it through pybullet's
-solver, which sees M alone (the Multigait has none).
+Known differences from MuJoCo: objects meet the capsules through pybullet's solver, hard
+and with the contact armature (a floating design carries none), where MuJoCo's are soft;
+a cube flung by a fast sweep lands elsewhere.
 """
 
 from __future__ import annotations
@@ -135,15 +139,15 @@ def time_step_limit(
 
     - the fastest ramp (a DoF's full range over its rate, 2κ_max/κ̇, or the base's range
       over its speed): the command is rate-limited per step, a longer step makes it a jump;
-    - a floating design's soft floor contacts (solved with the springs, ρ > 0): the engine
-      step h at which the sink ρ·g·h·max(contact_time, h) under the body's own weight
-      reaches the smallest frame radius (the neutral fibre at the floor);
+    - the soft floor contacts (solved with the springs, ρ > 0): the engine step h at
+      which the sink ρ·g·h·max(contact_time, h) under the body's own weight reaches the
+      smallest frame radius (the neutral fibre at the floor);
     - with θ < 1/2, the hinge springs' explicit part (:func:`damping_step_limit`): the
       step at which the shortest damping time's relaxation stops decaying, with a
       margin; from θ = 1/2 on (backward Euler at 1) it is stable at any step.
 
-    pybullet's own contact solver (a clamped design's capsules) has no time constant to
-    derive a limit from; the env's watchdog flags the penetration it lets through.
+    pybullet's own contact solver (the capsules against the objects) has no time constant
+    to derive a limit from; the env's watchdog flags the penetration it lets through.
     """
     settings = PybulletSettings() if settings is None else settings
     low, high, rate = design.configuration_limits()
@@ -151,7 +155,7 @@ def time_step_limit(
     limits = [(ramp, f"the fastest ramp, a DoF's full range at its rate ({ramp:.3g} s)")]
     steps, rho = settings.substeps, settings.contact_softness
     g = float(np.linalg.norm(scene.gravity))
-    if design.floating and scene.floor is not None and rho > 0 and g > 0:
+    if scene.floor is not None and rho > 0 and g > 0:
         radii = [r for beam in design.beams for r in (beam.radius_start, beam.radius_end)]
         r, tau = min(radii), settings.contact_time
         # ρ g h max(τ, h) = r: h = r / (ρ g τ) while that is under τ, else √(r / (ρ g)).
@@ -259,7 +263,7 @@ class PybulletProxy(SkinnedProxy):
         self._init_dynamics(model)
         self._init_frames(model)
         self._masses = self._physical_masses()
-        # A floating design's floor contacts (see _floor_contacts).
+        # The floor contacts (see _floor_contacts).
         self._spheres = len(model.sphere_radii) > 0
         if self._spheres:
             self._init_floor_contacts(model)
@@ -316,6 +320,13 @@ class PybulletProxy(SkinnedProxy):
         assert np.all(np.diff(joints) > 0)
         self._sphere_rows = np.searchsorted(joints, np.maximum(model.sphere_links, 0))
         self._on_base = model.sphere_links < 0
+        self._sphere_offset = np.flatnonzero(
+            ~self._on_base & np.any(model.sphere_centres != 0.0, axis=1)
+        )
+        self._levers = self._sphere_levers(model)
+        # A lower bound on each sphere's gap, m, carried from the last exact one over the
+        # engine steps since (None: compute the gaps); see _floor_contacts.
+        self._gap_bound: np.ndarray | None = None
         mu = self.design.friction
         # Pyramid edges n ± μ t of each contact (MuJoCo's pyramidal cone); μ = 0:
         # normal only.
@@ -324,6 +335,51 @@ class PybulletProxy(SkinnedProxy):
             if mu > 0
             else np.array([[1.0], [0.0], [0.0]])
         )
+
+    def _sphere_levers(self, model: _Model) -> np.ndarray:
+        """(S, dofs) the most a unit rate of each dof moves each floor sphere's centre, m/s
+        per rad/s (per m/s for a slide or the base's linear rates): the length of the path
+        through the links from the dof's joint (a free base's centre of mass) to the centre,
+        which no pose of rigid links exceeds; 0 for a dof that does not move it. The contact
+        point, the centre less a radius along the floor normal, approaches the floor as
+        fast as the centre."""
+        body, kw, joints = model.body, self._kw, self._joints
+        n_links = pybullet.getNumJoints(body, **kw)
+        parents = [pybullet.getJointInfo(body, j, **kw)[16] for j in range(n_links)]
+        states = _link_states(body, list(range(n_links)), computeForwardKinematics=1, **kw)
+        origins = np.array([s[4] for s in states])
+        base = np.asarray(_base_pose(body, **kw)[0]) - (
+            _matrices(np.array([_base_pose(body, **kw)[1]]))[0] @ model.base_com
+        )
+        # Path length from the base frame's origin to each link's origin, at rest.
+        along = np.zeros(n_links)
+        for link in range(n_links):
+            parent = parents[link]
+            start = base if parent < 0 else origins[parent]
+            along[link] = (0.0 if parent < 0 else along[parent]) + np.linalg.norm(
+                origins[link] - start
+            )
+        links = model.sphere_links
+        sphere_along = np.where(links >= 0, along[np.maximum(links, 0)], 0.0) + np.linalg.norm(
+            model.sphere_centres, axis=1
+        )
+        nb = self._nb
+        levers = np.zeros((len(links), self._n))
+        if model.base_joint is not None:
+            levers[:, nb + model.base_joint] = model.sphere_moves[:, model.base_joint]
+        rotational = np.ones(len(joints), dtype=bool)
+        if model.base_joint is not None:
+            rotational[model.base_joint] = False
+        joint_along = along[joints]
+        levers[:, nb:][:, rotational] = (
+            sphere_along[:, None] - joint_along[None, rotational]
+        ) * model.sphere_moves[:, rotational]
+        if nb:
+            # The base's rates move every sphere: ω by at most the path from its centre of
+            # mass (the base frame's origin, at most its length away) to the sphere.
+            levers[:, 0:3] = sphere_along[:, None] + np.linalg.norm(model.base_com)
+            levers[:, 3:6] = 1.0
+        return np.maximum(levers, 0.0)
 
     # Simulation protocol -------------------------------------------------------------------
     @property
@@ -370,6 +426,7 @@ class PybulletProxy(SkinnedProxy):
         drive += model.stiffness * q_ref + model.damping * v_ref
         drive = np.pad(drive, ((0, 0), (self._nb, 0)))  # a floating base: no drive
         self._frames_changed()
+        self._gap_bound = None  # the state may have been set since the last step
         try:
             for row in drive:
                 for _ in range(self.settings.substeps):
@@ -395,6 +452,7 @@ class PybulletProxy(SkinnedProxy):
         v = [s[1] for s in states]
         n, nn, nb, chain = self._n, self._nn, self._nb, itertools.chain.from_iterable
         q_id = q
+        position = rotation = None
         if nb:
             position, quat = _base_pose(body, **kw)
             linear, angular = _base_velocity(body, **kw)
@@ -419,7 +477,7 @@ class PybulletProxy(SkinnedProxy):
         dv, info = _dpotrs(factor, rhs, lower=1)
         contact = None
         if self._spheres:
-            dv, contact = self._floor_contacts(factor, np.asarray(v) + dv, dv, position, rotation)
+            dv, contact = self._floor_contacts(factor, np.asarray(v), dv, position, rotation)
         if self._shadow >= 0:
             # M_armed Δv/h + b_armed, by inverse dynamics of the body that is stepped.
             torque = self._generalized(
@@ -439,7 +497,7 @@ class PybulletProxy(SkinnedProxy):
         _motor_array(body, joints, pybullet.TORQUE_CONTROL, forces=torque[nb:].tolist(), **kw)
         _step(**kw)
 
-    def _floor_contacts(self, factor, v_free, dv, com, rotation):
+    def _floor_contacts(self, factor, v, dv, com, rotation):
         """The floor's impulses on the spheres, solved with the implicit springs.
 
         With A = M + hC + θh²K (Cholesky ``factor``) and J the contact points' Jacobian
@@ -450,13 +508,27 @@ class PybulletProxy(SkinnedProxy):
         the convex problem min ½ βᵀ(EᵀWE + R)β + βᵀEᵀ(J v_free − b), β ≥ 0, with the
         regularization R = ρ diag(EᵀWE) and the normal target b: −gap/h for an open
         gap (it may close, not cross), depth/max(contact_time, h) for a penetration.
+        ``v`` is the generalized velocity at the step's start, ``dv`` its change in the
+        step without contacts (v_free = v + dv); ``com``, ``rotation`` a floating base's.
 
         Returns:
             (Δv with the contacts, (Jᵀλ, links, world points, world forces λ/h)), or
             (Δv, None) when no sphere is near the floor.
         """
         model, settings, h = self._model, self.settings, self._h
-        points, gaps, jac = self._sphere_contacts(com, rotation)
+        v_free = v + dv
+        if self._gap_bound is not None:
+            # Conservative advancement: the last engine step moved each sphere by at most
+            # h · Σ |rate| · lever at the velocity it ended with, v; nothing is near the
+            # floor while the bound less this step's approach stays above the margin.
+            self._gap_bound -= h * (self._levers @ np.abs(v))
+            reach = h * (self._levers @ np.abs(v_free))
+            if (self._gap_bound - reach >= settings.contact_margin).all():
+                return dv, None
+        contacts = self._sphere_contacts(com, rotation, v_free)
+        if contacts is None:
+            return dv, None
+        points, gaps, jac = contacts
         u = jac @ v_free  # (S, 3): normal, tangents
         active = gaps + h * np.minimum(u[:, 0], 0.0) < settings.contact_margin
         if not active.any():
@@ -484,35 +556,50 @@ class PybulletProxy(SkinnedProxy):
         links = model.sphere_links[active]
         return dv, (generalized, links.tolist(), points[active].tolist(), forces.tolist())
 
-    def _sphere_contacts(self, com, rotation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _sphere_contacts(self, com, rotation, v_free):
         """Each floor sphere's contact point (S, 3) (world, m), gap to the floor (S,) (m,
         negative: penetrating) and the point's Jacobian (S, 3, dofs), rows (normal,
-        tangent, tangent), columns the base's (angular, linear) in its frame, then the
-        joints; ``com`` and ``rotation`` are the base's centre of mass and orientation."""
+        tangent, tangent), columns a floating base's (angular, linear) in its frame, then
+        the joints; ``com`` and ``rotation`` are a floating base's centre of mass and
+        orientation. None where no sphere can come within the contact margin this step:
+        its gap less a bound on its approach over the step h at the generalized velocity
+        ``v_free``, h · Σ |rate| · lever (:meth:`_sphere_levers`). The gaps restart the
+        bound :meth:`_floor_contacts` carries between exact ones."""
         model = self._model
         states = _link_states(model.body, self._joints, computeForwardKinematics=1, **self._kw)
-        frames = np.array([s[4] + s[5] for s in states])
-        origins, rotations = frames[:, :3], _matrices(frames[:, 3:])
-        axes = (rotations @ model.joint_axes[:, :, None])[:, :, 0]
-        base_origin = np.asarray(com) - rotation @ model.base_com
-        on_base = self._on_base
-        link_rotation = rotations[self._sphere_rows]
-        link_rotation[on_base] = rotation
-        link_origin = origins[self._sphere_rows]
-        link_origin[on_base] = base_origin
+        origins = np.array([s[4] for s in states])
+        nb, on_base, rows = self._nb, self._on_base, self._sphere_rows
         normal = self._basis[0]
         radii = model.sphere_radii
-        centres = link_origin + (link_rotation @ model.sphere_centres[:, :, None])[:, :, 0]
+        # Centres first, rotating only the spheres that sit off their link's origin.
+        centres = origins[rows]
+        offset = self._sphere_offset
+        if offset.size:
+            quats = np.array([states[r][5] for r in rows[offset]])
+            centres[offset] += (_matrices(quats) @ model.sphere_centres[offset, :, None])[:, :, 0]
+        if nb:
+            base_origin = np.asarray(com) - rotation @ model.base_com
+            centres[on_base] = (
+                base_origin + (rotation[None] @ model.sphere_centres[on_base, :, None])[:, :, 0]
+            )
         gaps = (centres - self._floor_point) @ normal - radii
+        self._gap_bound = gaps.copy()
+        reach = self._levers @ np.abs(v_free) * self._h
+        if not (gaps - reach < self.settings.contact_margin).any():
+            return None
+        rotations = _matrices(np.array([state[5] for state in states]))
+        axes = (rotations @ model.joint_axes[:, :, None])[:, :, 0]
         points = centres - radii[:, None] * normal
         # Jacobian of the contact points: the base's (angular, linear) in its frame, then
-        # the joints that move each point.
-        n_s = len(points)
-        jac = np.empty((n_s, 3, self._n))
-        jac[:, :, 0:3] = cross(rotation.T[None], (points - com)[:, None]).transpose(0, 2, 1)
-        jac[:, :, 3:6] = rotation
+        # the joints that move each point (a slide by its axis).
+        jac = np.empty((len(points), 3, self._n))
+        if nb:
+            jac[:, :, 0:3] = cross(rotation.T[None], (points - com)[:, None]).transpose(0, 2, 1)
+            jac[:, :, 3:6] = rotation
         joint = cross(axes[None], points[:, None] - origins[None])
-        jac[:, :, 6:] = (joint * model.sphere_moves[:, :, None]).transpose(0, 2, 1)
+        if model.base_joint is not None:
+            joint[:, model.base_joint] = axes[model.base_joint]
+        jac[:, :, nb:] = (joint * model.sphere_moves[:, :, None]).transpose(0, 2, 1)
         return points, gaps, self._basis @ jac
 
     def _generalized(self, forces) -> np.ndarray:
