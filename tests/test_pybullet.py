@@ -250,6 +250,25 @@ def test_a_hard_press_no_longer_sinks_the_trunk_through_the_floor():
     env.close()
 
 
+def test_an_engine_step_moves_the_joints_by_h_times_their_end_velocity():
+    """The carried gap bound charges each engine step the motion h · v at the velocity the
+    step ended with: pybullet must integrate joint positions semi-implicitly, q⁺ = q + h v⁺
+    (measured exact to round-off; an explicit q⁺ = q + h v differs by up to 0.027 rad here)."""
+    sim = PybulletProxy(trunk_design(), trunk_scene())
+    body, joints, kw = sim._model.body, sim._joints, sim._kw
+    rng = np.random.default_rng(0)
+    low, high = sim.design.configuration_limits()[:2]
+    for _ in range(5):
+        sim.actuate(rng.uniform(low, high))
+        for _ in range(10):
+            before = np.array([s[0] for s in pybullet.getJointStates(body, joints, **kw)])
+            sim.step(1)
+            after = pybullet.getJointStates(body, joints, **kw)
+            q, v = np.array([s[0] for s in after]), np.array([s[1] for s in after])
+            np.testing.assert_allclose(q - before, sim._h * v, atol=1e-12)
+    sim.close()
+
+
 def test_skipping_the_floor_solve_far_from_the_floor_changes_nothing():
     """Between exact gap computations the floor solve carries a lower bound on each gap
     (the bound above, over every engine step) and skips the step while no sphere can reach

@@ -38,9 +38,9 @@ pybullet then gives the joints' Δv to round-off). Against the floor, pybullet's
 solver cannot take part: it sees M, not A = M + hC + θh²K, so it cancels the spring
 torques (a curled leg stays flat), and the link armature that stands in for A on a
 clamped design loads a free base's rotation many times over (the gait then strays from
-MuJoCo's). On a clamped design (the Trunk) it let a hard press sink the trunk 20 mm into
-the floor in one step, a contact the solver met only once the capsule was inside. The
-frame spheres are therefore no pybullet shapes; each engine step
+MuJoCo's). On a clamped design (the Trunk) it let a hard press sink the trunk's capsules
+up to 37 mm into the floor in one 10 ms step (fuzzed bang-bang actions). The frame
+spheres are therefore no pybullet shapes; each engine step
 (:meth:`PybulletProxy._floor_contacts`) takes the spheres that can reach the floor
 within the step at their free velocity, their contact points' Jacobian J (one link-state
 call: joint axes and origins, a free base's [ω, v]) and solves, with the step's Cholesky
@@ -348,9 +348,8 @@ class PybulletProxy(SkinnedProxy):
         parents = [pybullet.getJointInfo(body, j, **kw)[16] for j in range(n_links)]
         states = _link_states(body, list(range(n_links)), computeForwardKinematics=1, **kw)
         origins = np.array([s[4] for s in states])
-        base = np.asarray(_base_pose(body, **kw)[0]) - (
-            _matrices(np.array([_base_pose(body, **kw)[1]]))[0] @ model.base_com
-        )
+        com, quat = _base_pose(body, **kw)
+        base = np.asarray(com) - _matrices(np.array([quat]))[0] @ model.base_com
         # Path length from the base frame's origin to each link's origin, at rest.
         along = np.zeros(n_links)
         for link in range(n_links):
@@ -365,10 +364,9 @@ class PybulletProxy(SkinnedProxy):
         )
         nb = self._nb
         levers = np.zeros((len(links), self._n))
-        if model.base_joint is not None:
-            levers[:, nb + model.base_joint] = model.sphere_moves[:, model.base_joint]
         rotational = np.ones(len(joints), dtype=bool)
         if model.base_joint is not None:
+            levers[:, nb + model.base_joint] = model.sphere_moves[:, model.base_joint]
             rotational[model.base_joint] = False
         joint_along = along[joints]
         levers[:, nb:][:, rotational] = (
@@ -376,7 +374,7 @@ class PybulletProxy(SkinnedProxy):
         ) * model.sphere_moves[:, rotational]
         if nb:
             # The base's rates move every sphere: ω by at most the path from its centre of
-            # mass (the base frame's origin, at most its length away) to the sphere.
+            # mass to the sphere, that is from the base frame's origin plus the offset.
             levers[:, 0:3] = sphere_along[:, None] + np.linalg.norm(model.base_com)
             levers[:, 3:6] = 1.0
         return np.maximum(levers, 0.0)
@@ -519,11 +517,11 @@ class PybulletProxy(SkinnedProxy):
         v_free = v + dv
         if self._gap_bound is not None:
             # Conservative advancement: the last engine step moved each sphere by at most
-            # h · Σ |rate| · lever at the velocity it ended with, v; nothing is near the
-            # floor while the bound less this step's approach stays above the margin.
+            # h · Σ |rate| · lever at the velocity it ended with, v (pybullet integrates
+            # positions with the step's end velocity); nothing is near the floor while the
+            # bound less this step's approach stays above the margin.
             self._gap_bound -= h * (self._levers @ np.abs(v))
-            reach = h * (self._levers @ np.abs(v_free))
-            if (self._gap_bound - reach >= settings.contact_margin).all():
+            if self._out_of_reach(self._gap_bound, v_free):
                 return dv, None
         contacts = self._sphere_contacts(com, rotation, v_free)
         if contacts is None:
@@ -556,15 +554,21 @@ class PybulletProxy(SkinnedProxy):
         links = model.sphere_links[active]
         return dv, (generalized, links.tolist(), points[active].tolist(), forces.tolist())
 
+    def _out_of_reach(self, gaps: np.ndarray, v_free: np.ndarray) -> bool:
+        """No sphere of ``gaps`` (S,) m (or lower bounds on them) can come within the
+        contact margin during the engine step at the generalized velocity ``v_free``: each
+        gap less h · Σ |rate| · lever (:meth:`_sphere_levers`) stays at least the margin."""
+        reach = self._h * (self._levers @ np.abs(v_free))
+        return bool((gaps - reach >= self.settings.contact_margin).all())
+
     def _sphere_contacts(self, com, rotation, v_free):
         """Each floor sphere's contact point (S, 3) (world, m), gap to the floor (S,) (m,
         negative: penetrating) and the point's Jacobian (S, 3, dofs), rows (normal,
         tangent, tangent), columns a floating base's (angular, linear) in its frame, then
         the joints; ``com`` and ``rotation`` are a floating base's centre of mass and
-        orientation. None where no sphere can come within the contact margin this step:
-        its gap less a bound on its approach over the step h at the generalized velocity
-        ``v_free``, h · Σ |rate| · lever (:meth:`_sphere_levers`). The gaps restart the
-        bound :meth:`_floor_contacts` carries between exact ones."""
+        orientation. None where no sphere can come within the contact margin during the
+        step at the generalized velocity ``v_free`` (:meth:`_out_of_reach`). The gaps
+        restart the bound :meth:`_floor_contacts` carries between exact ones."""
         model = self._model
         states = _link_states(model.body, self._joints, computeForwardKinematics=1, **self._kw)
         origins = np.array([s[4] for s in states])
@@ -584,8 +588,7 @@ class PybulletProxy(SkinnedProxy):
             )
         gaps = (centres - self._floor_point) @ normal - radii
         self._gap_bound = gaps.copy()
-        reach = self._levers @ np.abs(v_free) * self._h
-        if not (gaps - reach < self.settings.contact_margin).any():
+        if self._out_of_reach(gaps, v_free):
             return None
         rotations = _matrices(np.array([state[5] for state in states]))
         axes = (rotations @ model.joint_axes[:, :, None])[:, :, 0]
