@@ -13,10 +13,11 @@ again, action for action, on the task's FEM ID (``command="configuration"``, ope
 each time step of ``--fem-dt`` (s; the FEM's default step alone if not given). A second
 table pairs each model with the FEM at the first of those steps, episode by episode: how
 often one's object went beyond ``--reach`` where the other's did not, in both directions,
-and the spread of the difference of their objects' displacements. A cube pushed over a
-floor is chaotic (a tip over a corner or not), so two faithful models disagree on some
-episodes; the FEM at a second time step measures how many its own discretization does,
-the yardstick for a proxy's disagreement. ``--json FILE`` writes every episode's
+the spread of the difference of their objects' displacements, and how often the model's
+went farther than the FEM's by more than ``--reach`` / 2 (mm in the table). A cube pushed
+over a floor is chaotic (a tip over a corner or not), so two faithful models disagree on
+some episodes; the FEM at a second time step measures how many its own discretization
+does, the yardstick for a proxy's disagreement. ``--json FILE`` writes every episode's
 displacements.
 
     python benchmarks/fuzz.py [--steps N] [--ids ID ...] [--backends B ...] [--reach M]
@@ -142,7 +143,9 @@ def _displacement_on(fem_id: str, seed: int, actions, dt: float | None) -> float
 
 def paired_rows(displacements: dict[str, list[float]], reach: float) -> list[str]:
     """Markdown rows pairing every model with the first FEM entry of ``displacements``
-    (model name → per-episode object displacement, m), episode by episode."""
+    (model name → per-episode object displacement, m), episode by episode: how often
+    each went beyond ``reach`` where the other did not, the spread of the difference, and
+    the episodes whose object went farther than the FEM's by more than ``reach`` / 2."""
     names = [n for n in displacements if n.startswith("fem")]
     if not names:
         return []
@@ -153,11 +156,13 @@ def paired_rows(displacements: dict[str, list[float]], reach: float) -> list[str
             continue
         d = np.asarray(values)
         far, ref_far = d > reach, reference > reach
-        diff = np.abs(d - reference) * 1e3
+        farther = (d - reference) * 1e3
+        diff = np.abs(farther)
         rows.append(
             f"| {name} | {names[0]} | {len(d)} | {int(far.sum())} | {int(ref_far.sum())} | "
             f"{int((far & ~ref_far).sum())} | {int((ref_far & ~far).sum())} | "
-            f"{np.median(diff):.0f} | {np.percentile(diff, 90):.0f} |"
+            f"{np.median(diff):.0f} | {np.percentile(diff, 90):.0f} | "
+            f"{int((farther > 500 * reach).sum())} | {farther.max():.0f} |"
         )
     return rows
 
@@ -238,8 +243,9 @@ def main() -> None:
             f"\nPaired with the FEM, episode by episode (objects beyond {args.reach} m; the "
             "difference of the two objects' displacements, mm):\n\n"
             "| ID, backend, actions | model | against | episodes | model beyond | against beyond | "
-            "model only | against only | median diff | 90th pct diff |\n"
-            "|---|---|---|---|---|---|---|---|---|---|"
+            "model only | against only | median diff | 90th pct diff | "
+            f"model farther by > {500 * args.reach:.0f} | most farther |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"
         )
         print("\n".join(paired), flush=True)
     if args.json:
